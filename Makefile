@@ -1,0 +1,24 @@
+# Two commands for a newcomer: `make demo` (set up, run the default scenario, print a summary
+# and write figures) and `make test` (set up, run the whole suite). Everything lives in .venv.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+
+.PHONY: setup test demo clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml setup.py
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@
+
+test: setup
+	$(BIN)/python -m pytest
+
+demo: setup
+	$(BIN)/mmpc scenarios --only 1 --out runs/demo
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

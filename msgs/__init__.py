@@ -1,0 +1,1 @@
+"""mmpc.msgs: the wire contract (ROS 2 message types over zenoh)."""

@@ -1,0 +1,48 @@
+"""The ``mmpc`` command: one entry point, one subcommand a module.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; it is imported only when used, so ``mmpc --help`` stays fast.
+Exit codes: 0 success, 1 failure at run time, 2 bad input (one-line error on stderr).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from mmpc.errors import MmpcError
+
+# name -> (module, one-line help). Add a line here to add a subcommand.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "fk": ("mmpc.model.fk_cli", "forward kinematics: end-effector pose and manipulability"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser_for(argv)
+    args = parser.parse_args(argv)
+    try:
+        return int(importlib.import_module(args._module).run(args) or 0)
+    except MmpcError as exc:
+        print(f"mmpc {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+def build_parser_for(argv: list[str]) -> argparse.ArgumentParser:
+    """Build the parser, importing only the module of the subcommand being run."""
+    parser = argparse.ArgumentParser(prog="mmpc", description="mmpc: NMPC of a 10-DOF mobile manipulator over zenoh")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    wanted = next((a for a in argv if not a.startswith("-")), None)
+    for name, (module, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_module=module)
+        if name == wanted:
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+if __name__ == "__main__":
+    sys.exit(main())

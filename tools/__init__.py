@@ -1,0 +1,1 @@
+"""mmpc.tools: generators, benchmarks, replay and report."""
