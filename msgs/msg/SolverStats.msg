@@ -1,0 +1,43 @@
+# What the NMPC solve of one control period did. Published on `solver_stats` by the planner,
+# one message per command, with the same header.stamp and state_stamp as that Command.
+
+# stamp: when the command was computed (as Command.header.stamp). frame_id: "" (unused).
+std_msgs/Header header
+
+# Stamp of the state snapshot the solve started from (as Command.state_stamp).
+builtin_interfaces/Time state_stamp
+
+# Solver backend name, e.g. "ipopt", "fatrop", "rti".
+string backend
+
+# Backend return status: 0 = success; other values are backend-specific (status_text says
+# what they mean, e.g. IPOPT's "Maximum_Iterations_Exceeded").
+int32 status
+string status_text
+
+# Iterations of the solve (IPOPT/fatrop iterations; SQP steps for a real-time iteration).
+int32 iterations
+
+# Wall-clock duration of the solve, s.
+float64 solve_time_s
+
+# Optimal cost of eq. (16) at the returned solution, dimensionless; -1 when the solve gave no
+# solution (a fallback command: every float on the wire is finite, receivers drop NaN).
+float64 cost
+
+# |p_world_ee - p_ref| at the state the solve started from, m.
+float64 position_error_m
+
+# E^theta = 3 - tr(R R_r^T) at the state the solve started from, eq. (17); dimensionless,
+# in [0, 4].
+float64 orientation_error
+
+# Which fallback the published command came from: a Command.FALLBACK_* value.
+uint8 fallback
+
+# Solves that overran their time budget since the planner started (cumulative count).
+uint32 deadline_misses
+
+# True once position and orientation errors have stayed below the planner's convergence
+# thresholds for its configured hold time.
+bool converged

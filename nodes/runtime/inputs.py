@@ -1,0 +1,130 @@
+"""Checking received samples: the pure core of every subscription (no zenoh here).
+
+A sample is accepted as a :class:`Received` or rejected with one of :data:`REASONS`, in this
+order: not a put, wrong encoding (type), bad attachment, undecodable CDR, NaN/inf in a float
+field, duplicate sequence number, data stamp going backwards. Sequence gaps are counted as
+loss (the sample itself is accepted). See msgs/README.md, "What a node does with a bad sample".
+"""
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+from mmpc.errors import MessageError
+from mmpc.msgs import codec
+
+#: Why a sample was dropped.
+REASONS = ("not_put", "wrong_type", "bad_attachment", "undecodable", "non_finite", "duplicate", "stamp_backwards")
+
+
+@dataclass(slots=True)
+class Received:
+    """One accepted sample: the decoded message and where and when it came from."""
+
+    msg: Any
+    key: str
+    typename: str
+    sequence_number: int
+    source_timestamp_ns: int  # publisher's wall clock at publication (attachment)
+    gid: bytes  # publisher id (attachment)
+    stamp_ns: int  # data stamp: header.stamp / Clock.clock, else the source timestamp
+    receive_ns: int  # this process's wall clock when the sample was checked
+    payload: bytes  # the CDR bytes as received
+
+
+@dataclass(frozen=True, slots=True)
+class Rejection:
+    reason: str  # one of REASONS
+    detail: str  # one line: what was wrong
+
+
+class LossTracker:
+    """Sequence numbers per ``(key, gid)``: gaps are losses, repeats are duplicates."""
+
+    def __init__(self) -> None:
+        self._last: dict[tuple[str, bytes], int] = {}
+        self.lost = 0  # samples missing from every sequence so far
+
+    def observe(self, key: str, gid: bytes, seq: int) -> tuple[str, int]:
+        """``('ok', 0)``, ``('gap', n_missing)`` or ``('duplicate', 0)`` for a new sequence number."""
+        last = self._last.get((key, gid))
+        if last is None:
+            self._last[(key, gid)] = seq
+            return "ok", 0
+        if seq <= last:
+            return "duplicate", 0
+        self._last[(key, gid)] = seq
+        gap = seq - last - 1
+        self.lost += gap
+        return ("gap", gap) if gap else ("ok", 0)
+
+    @property
+    def publishers(self) -> int:
+        return len(self._last)
+
+
+class TopicChecker:
+    """Checks every sample of one subscription and counts what it drops."""
+
+    def __init__(self, topic_name: str, typename: str, *, check_stamps: bool = True) -> None:
+        self.topic_name = topic_name
+        self.typename = typename
+        self.encoding = codec.encoding_for(typename)
+        self.check_stamps = check_stamps
+        self.accepted = 0
+        self.dropped: Counter[str] = Counter()
+        self.loss = LossTracker()
+        self.last_problem: str | None = None  # one line about the latest drop or loss
+        self.problems = 0  # drops and gap events except duplicates (what diagnostics warn about)
+        self._last_stamp: dict[bytes, int] = {}
+
+    def check(self, payload: bytes, encoding: str, attachment: bytes | None, key: str,
+              *, is_put: bool = True) -> Received | Rejection:
+        """Accept or reject one sample (never raises on bad input)."""
+        if not is_put:
+            return self._reject("not_put", "a delete sample (expected put)")
+        if encoding != self.encoding:
+            return self._reject("wrong_type", f"encoding '{encoding}' (expected '{self.encoding}')")
+        try:
+            att = codec.Attachment.from_bytes(attachment)
+        except MessageError as exc:
+            return self._reject("bad_attachment", str(exc))
+        status, gap = self.loss.observe(key, att.gid, att.sequence_number)
+        if status == "duplicate":
+            return self._reject("duplicate", f"sequence number {att.sequence_number} seen before from {att.gid.hex()[:8]}")
+        if status == "gap":
+            self.problems += 1
+            self.last_problem = (f"{self.topic_name}: {gap} sample(s) lost before sequence number "
+                                 f"{att.sequence_number} from publisher {att.gid.hex()[:8]}")
+        try:
+            msg = codec.decode(payload, self.typename)
+        except MessageError as exc:
+            return self._reject("undecodable", str(exc))
+        bad = codec.find_non_finite(msg)
+        if bad:
+            return self._reject("non_finite", f"{bad}")
+        stamp = codec.stamp_ns_of(msg)
+        stamp = att.source_timestamp_ns if stamp is None else stamp
+        if self.check_stamps:
+            last = self._last_stamp.get(att.gid)
+            if last is not None and stamp < last:
+                return self._reject("stamp_backwards", f"stamp {stamp} ns < previous {last} ns from {att.gid.hex()[:8]}")
+            self._last_stamp[att.gid] = stamp
+        self.accepted += 1
+        return Received(msg, key, self.typename, att.sequence_number, att.source_timestamp_ns, att.gid,
+                        stamp, time.time_ns(), bytes(payload))
+
+    def _reject(self, reason: str, detail: str) -> Rejection:
+        self.dropped[reason] += 1
+        if reason != "duplicate":  # duplicates are expected with latched topics: counted, not warned
+            self.problems += 1
+            self.last_problem = f"dropped a sample on '{self.topic_name}': {reason}: {detail}"
+        return Rejection(reason, detail)
+
+    def counts(self) -> dict[str, int]:
+        """Cumulative counts: ``accepted``, ``lost`` and each drop reason seen."""
+        out = {"accepted": self.accepted, "lost": self.loss.lost}
+        out.update({r: self.dropped[r] for r in REASONS if self.dropped[r]})
+        return out
