@@ -15,6 +15,15 @@ from mmpc.errors import MmpcError
 # name -> (module, one-line help). Add a line here to add a subcommand.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "fk": ("mmpc.model.fk_cli", "forward kinematics: end-effector pose and manipulability"),
+    "node": ("mmpc.runtime.node_cli", "run one node (plant, estimator, planner, logger, ...) as this process"),
+    "router": ("mmpc.runtime.router", "a zenoh router (router-mode session) serving until Ctrl-C"),
+    "launch": ("mmpc.runtime.launch", "start the router and the nodes of a launch file"),
+    "bench": ("mmpc.tools.bench", "benchmarks: the OCP (default), --transport, ..."),
+    "recover": ("mmpc.logger.recover", "rewrite a cut MCAP log (after a crash) into a valid file"),
+    "certs": ("mmpc.runtime.certs_cli", "a dev CA, TLS certificates per identity and secured zenoh configs (two hosts)"),
+    "replay": ("mmpc.tools.replay", "play an MCAP log back on zenoh (original keys, encodings, attachments)"),
+    "report": ("mmpc.tools.report", "figures (paper Figs. 3-5, solve times) and a summary table from MCAP logs"),
+    "scenarios": ("mmpc.tools.scenarios", "run the paper's eight scenarios through the whole stack; one table beside the paper's"),
 }
 
 
