@@ -1,0 +1,182 @@
+"""The logger node: the thin shell around ``mmpc.logger.recorder.McapRecorder``.
+
+    mmpc node logger --set out=runs/                 # -> runs/run_20250101-120000.mcap
+    mmpc node logger --set out=runs/demo.mcap --set launch_config=launch_configs/demo.yaml
+
+Subscribes to everything under the robot's prefix, ``mmpc/<robot>/**`` (unknown keys too:
+the recorder needs only key, encoding and attachment, no topic table), with a blocking FIFO
+(a full queue back-pressures the publishers instead of dropping), and asks once with a
+``get`` for the last sample of every latched topic (``robot_description``, ``tf_static``,
+``reference``) so that a logger started late still records them. Each loop pass writes up to
+``batch`` samples; the log time is when the loop takes the sample from the queue. The
+recorder's ``tick`` runs every pass (chunk age, periodic loss counts).
+
+Diagnostics ``<instance>: recording``: file, messages, MB, loss per publisher stream (WARN
+while samples are being lost). Events: ``recording <path>`` at start, ``recorded <path>
+messages=N lost=L`` at the end. SIGINT/SIGTERM: the queue is drained and the file finished
+(summary and index); after a SIGKILL, ``mmpc recover FILE``.
+"""
+from __future__ import annotations
+
+import json
+import time
+from datetime import datetime
+from pathlib import Path
+
+import zenoh
+
+from mmpc.errors import ConfigError
+from mmpc.logger.params import LoggerParams
+from mmpc.logger.recorder import META_URDF, McapRecorder, RecorderError, RunInfo, git_describe
+from mmpc.msgs import codec, topics
+from mmpc.runtime import diagnostics as diag
+from mmpc.runtime.node import Node
+
+__all__ = ["LoggerNode", "run_path"]
+
+_URDF_KEY_NAME = "robot_description"
+_PUT = zenoh.SampleKind.PUT
+_FINAL_DRAIN_S = 5.0  # at most this long to write what is still queued at SIGINT/SIGTERM
+
+
+def run_path(out: str, now: datetime | None = None) -> Path:
+    """The file of this run: ``out`` itself if it ends in ``.mcap``, else ``out/run_<time>.mcap``
+    (with ``_2``, ``_3``, ... if that name is taken). Never an existing file."""
+    path = Path(out)
+    if path.suffix == ".mcap":
+        if path.exists():
+            raise RecorderError(f"{path}: exists already (the logger never overwrites a log)")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+    path.mkdir(parents=True, exist_ok=True)
+    stem = f"run_{(now or datetime.now()).strftime('%Y%m%d-%H%M%S')}"
+    candidate, n = path / f"{stem}.mcap", 1
+    while candidate.exists():
+        n += 1
+        candidate = path / f"{stem}_{n}.mcap"
+    return candidate
+
+
+def _read_param_file(name: str, path: str) -> str:
+    if not path:
+        return ""
+    try:
+        return Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(f"logger param '{name}': {path}: cannot read ({exc.strerror or exc})") from None
+
+
+class LoggerNode(Node):
+    kind = "logger"
+    Params = LoggerParams
+
+    def setup(self) -> None:
+        p: LoggerParams = self.params
+        self.path = run_path(p.out)
+        launch_text = _read_param_file("launch_config", p.launch_config)
+        urdf_text = _read_param_file("urdf", p.urdf)
+        extra = {"timing": self.ctx.timing, "instance": self.name}
+        if self.ctx.scenario is not None:
+            extra["scenario_json"] = json.dumps(self.ctx.scenario)
+            sc = self.ctx.scenario if isinstance(self.ctx.scenario, dict) else {}
+            name = sc.get("name") or (f"scenario {sc['id']}" if "id" in sc else None)
+            if name:
+                extra["scenario"] = str(name)  # the report's name for the run
+        run = RunInfo(robot=self.robot, seed=self.ctx.seed, launch_config_path=p.launch_config,
+                      launch_config_text=launch_text, urdf_path=p.urdf, urdf_text=urdf_text,
+                      git_describe=git_describe(), extra=extra)
+        self.recorder = McapRecorder(self.path, run, chunk_size=p.chunk_size_bytes, chunk_max_age_s=p.chunk_max_age_s,
+                                     loss_period_s=p.loss_period_s, fsync=p.fsync)
+        self._urdf_recorded = bool(urdf_text)
+        self._urdf_key = topics.key(_URDF_KEY_NAME, self.robot)
+        self._last_lost = 0
+        self.skipped_non_put = 0
+        prefix = topics.robot_prefix(self.robot)
+        self._sub = self.session.declare_subscriber(prefix, zenoh.handlers.FifoChannel(p.depth))
+        self._latched = self.session.get(prefix, zenoh.handlers.FifoChannel(256), timeout=5.0)
+        self.every(self.ctx.diagnostics_period_s, self._report, wall=True)
+
+    def on_start(self) -> None:
+        self.log(f"recording {self.path}")
+        self.emit_event("recording", str(self.path))
+        self._report(0)
+
+    # ------------------------------------------------------------------ the loop
+    def spin_once(self) -> bool:
+        n = self._drain(self.params.batch)
+        self._drain_latched()
+        self.recorder.tick()
+        return super().spin_once() or n > 0
+
+    def _drain(self, max_n: int | None, until_s: float = float("inf")) -> int:
+        n = 0
+        while (max_n is None or n < max_n) and (n % 256 or time.monotonic() < until_s):
+            sample = self._sub.try_recv()
+            if sample is None:
+                break
+            self._record(sample, latched=False)
+            n += 1
+        return n
+
+    def _drain_latched(self) -> None:
+        if self._latched is None:
+            return
+        while True:
+            try:
+                reply = self._latched.try_recv()
+            except Exception:  # the query is over
+                self._latched = None
+                return
+            if reply is None:
+                return
+            if reply.ok is not None:
+                self._record(reply.ok, latched=True)
+
+    def _record(self, sample: zenoh.Sample, *, latched: bool) -> None:
+        if sample.kind != _PUT:
+            self.skipped_non_put += 1
+            return
+        key = str(sample.key_expr)
+        attachment = None if sample.attachment is None else sample.attachment.to_bytes()
+        if latched and self.recorder.has_seen(key, attachment):
+            return
+        payload = sample.payload.to_bytes()
+        self.recorder.record(key, str(sample.encoding), attachment, payload, time.time_ns())
+        if not self._urdf_recorded and key == self._urdf_key:
+            self._record_urdf(payload)
+
+    def _record_urdf(self, payload: bytes) -> None:
+        try:
+            text = codec.decode(payload, topics.topic(_URDF_KEY_NAME).type).data
+        except Exception as exc:  # a node never crashes on a message
+            self.report("urdf", diag.WARN, f"robot_description undecodable: {exc}")
+            return
+        self.recorder.add_metadata(META_URDF, {"path": f"topic {self._urdf_key}", "text": text})
+        self._urdf_recorded = True
+
+    # ------------------------------------------------------------------ reporting
+    def _report(self, now_ns: int) -> None:
+        rec = self.recorder
+        streams = rec.loss()
+        lost = sum(s.lost for s in streams)
+        values = {"file": str(self.path), "messages": rec.messages, "megabytes": f"{rec.bytes_in / 1e6:.3f}",
+                  "lost": lost, "out_of_order": sum(s.out_of_order for s in streams),
+                  "foreign_attachments": rec.foreign_attachments, "unknown_types": ",".join(sorted(rec.unknown_types))}
+        for s in streams:
+            if s.lost or s.out_of_order:
+                values[f"{s.topic} {s.gid[:8]}"] = f"received={s.received} lost={s.lost} out_of_order={s.out_of_order}"
+        level = diag.WARN if lost > self._last_lost else diag.OK
+        self._last_lost = lost
+        self.report("recording", level, f"{rec.messages} messages, {lost} lost", values)
+
+    def on_stop(self) -> None:
+        # what was received before the signal goes into the file (bounded: publishers may go on)
+        self._drain(None, until_s=time.monotonic() + _FINAL_DRAIN_S)
+        self._drain_latched()
+        rec = self.recorder
+        lost = sum(s.lost for s in rec.loss())
+        rec.close()
+        self._report(0)
+        self.emit_event("recorded", f"{self.path} messages={rec.messages} lost={lost}")
+        self.log(f"recorded {self.path}: {rec.messages} messages, {lost} lost")
+        self._sub.undeclare()

@@ -1,0 +1,335 @@
+"""The logger's pure core: write zenoh samples into a ROS 2 MCAP file (no zenoh here).
+
+``McapRecorder.record(key, encoding, attachment, payload, log_time_ns)`` writes one sample
+as received (no decode, no re-encode), mapped as ``mmpc.logger.samples`` describes; the
+file opens in Foxglove, ``rosbags`` and ``mcap`` + ``mcap_ros2`` readers:
+profile ``ros2``, message encoding ``cdr``, ``ros2msg`` schemas with every dependency
+(``mmpc.msgs.codec.msgdef``: rosbags' ``generate_msgdef(type, ros_version=2)``, the
+``MSG: pkg/Type`` sections rosbag2 writes), zstd chunks.
+
+Chunk and flush policy (what a SIGKILL or power loss can cost). A chunk is closed when its
+uncompressed size reaches ``CHUNK_SIZE_BYTES`` or, at the next ``tick``, when it has been
+open ``CHUNK_MAX_AGE_S``; each closed chunk goes straight to the kernel (no user-space
+buffer: ``_DurableFile``) and is ``fdatasync``-ed (in a background thread). So a killed logger loses only the open
+chunk, i.e. at most 0.5 s or 512 KiB of samples; ``mmpc recover`` makes the rest a valid
+file. ``close()`` (SIGINT/SIGTERM in the node) writes the summary and indexes.
+
+Loss: per publisher stream (key, gid) the attachment's sequence must grow by one; a jump
+of n + 1 counts n lost samples, a sequence at or below the last counts as out of order.
+The first sample of a stream sets its baseline (samples sent before the logger subscribed
+are not counted as lost, as with rosbag2). The counts go into the file as ``mmpc.loss``
+metadata records, every ``LOSS_METADATA_PERIOD_S`` while recording and once at close
+(``final = true``); the node also puts them on diagnostics.
+
+Metadata records at open: ``mmpc.run`` (versions, robot, seed, start time),
+``mmpc.launch_config`` and ``mmpc.urdf`` (path and full text).
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+import mmpc
+from mmpc.errors import MessageError, MmpcError
+from mmpc.logger import samples as smp
+from mmpc.logger.params import CHUNK_MAX_AGE_S, CHUNK_SIZE_BYTES, LOSS_METADATA_PERIOD_S
+from mmpc.msgs import codec
+from mmpc.paths import REPO_ROOT
+
+PROFILE = "ros2"
+MESSAGE_ENCODING = "cdr"
+SCHEMA_ENCODING = "ros2msg"
+LIBRARY = f"{smp.LIBRARY_NAME}/{mmpc.__version__}"
+
+META_RUN, META_LAUNCH, META_URDF, META_LOSS = "mmpc.run", "mmpc.launch_config", "mmpc.urdf", "mmpc.loss"
+
+
+class RecorderError(MmpcError, OSError):
+    """The output file cannot be created or written."""
+
+
+def git_describe(repo: Path = REPO_ROOT) -> str:
+    """``git describe --always --dirty`` of the source tree, "" when unavailable."""
+    try:
+        out = subprocess.run(["git", "-C", str(repo), "describe", "--always", "--dirty", "--tags"],
+                             capture_output=True, text=True, timeout=5.0, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.stdout.strip() if out.returncode == 0 else ""
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What the file records about the run besides its samples."""
+
+    robot: str = ""
+    seed: int | None = None
+    launch_config_path: str = ""
+    launch_config_text: str = ""
+    urdf_path: str = ""
+    urdf_text: str = ""
+    mmpc_version: str = mmpc.__version__
+    git_describe: str = ""
+    extra: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class StreamLoss:
+    """Loss bookkeeping of one publisher stream (key, gid)."""
+
+    key: str
+    topic: str
+    gid: str  # hex
+    received: int = 0
+    lost: int = 0
+    out_of_order: int = 0
+    first_sequence: int = 0
+    last_sequence: int = 0
+
+    def update(self, seq: int) -> int:
+        """Account for sample ``seq``; returns how many samples this one shows were lost."""
+        self.received += 1
+        if self.received == 1:
+            self.first_sequence = self.last_sequence = seq
+            return 0
+        if seq <= self.last_sequence:
+            self.out_of_order += 1
+            return 0
+        gap = seq - self.last_sequence - 1
+        self.lost += gap
+        self.last_sequence = seq
+        return gap
+
+
+class _DurableFile:
+    """The writer's output: every write goes straight to the kernel (no user-space buffer).
+
+    ``sync()`` asks a background thread to ``fdatasync`` (which releases the GIL, so the
+    recording loop does not wait for the disk); ``close()`` syncs once more and closes.
+    Not a ``RawIOBase`` on purpose: ``mcap.Writer`` would wrap one in a ``BufferedWriter``.
+    """
+
+    def __init__(self, path: Path, durable: bool) -> None:
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self.pos = 0
+        self.unsynced = 0  # bytes written since the last sync()
+        self.durable = durable
+        self._wake = threading.Event()
+        self._done = False
+        self.sync_error: OSError | None = None
+        self._thread = threading.Thread(target=self._syncer, name="mcap-fdatasync", daemon=True) if durable else None
+        if self._thread is not None:
+            self._thread.start()
+
+    def write(self, data: bytes | memoryview) -> int:
+        view = memoryview(data)
+        while view:
+            n = os.write(self.fd, view)
+            view = view[n:]
+        self.pos += len(data)
+        self.unsynced += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.pos
+
+    def flush(self) -> None:  # nothing is buffered
+        pass
+
+    def sync(self) -> None:
+        if self.unsynced and self.durable:
+            self._wake.set()
+        self.unsynced = 0
+
+    def _syncer(self) -> None:
+        while not self._done:
+            self._wake.wait()
+            self._wake.clear()
+            try:
+                os.fdatasync(self.fd)
+            except OSError as exc:  # reported by close()
+                self.sync_error = exc
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._done = True
+            self._wake.set()
+            self._thread.join()
+            os.fdatasync(self.fd)
+        os.close(self.fd)
+
+
+class McapRecorder:
+    """Writes samples to one MCAP file; ``close()`` (or ``with``) finishes it."""
+
+    def __init__(self, path: str | os.PathLike, run: RunInfo | None = None, *,
+                 chunk_size: int = CHUNK_SIZE_BYTES, chunk_max_age_s: float = CHUNK_MAX_AGE_S,
+                 loss_period_s: float = LOSS_METADATA_PERIOD_S, fsync: bool = True,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.path = Path(path)
+        self.run = run or RunInfo()
+        self._chunk_max_age_s, self._loss_period_s, self._clock = chunk_max_age_s, loss_period_s, clock
+        try:
+            self._file = _DurableFile(self.path, fsync)
+        except OSError as exc:
+            raise RecorderError(f"{self.path}: cannot create the log file: {exc.strerror}") from exc
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._schemas: dict[str, int] = {}  # type name -> schema id (0: unknown type, no schema)
+        self._channels: dict[tuple[str, str, bytes | None, int], int] = {}
+        self._streams: dict[tuple[str, bytes], StreamLoss] = {}
+        self._last_log_time_ns = 0
+        self._chunk_opened_s: float | None = None  # when the open chunk got its first message
+        self._last_loss_s = clock()
+        self._loss_dirty = False
+        self.messages = 0
+        self.bytes_in = 0  # payload bytes recorded
+        self.foreign_attachments = 0
+        self.unknown_types: set[str] = set()
+        self.closed = False
+        self._write_run_metadata()
+
+    # -- recording ---------------------------------------------------------------------
+    def record(self, key: str, encoding: str, attachment: bytes | None, payload: bytes, log_time_ns: int) -> None:
+        """Write one sample; ``log_time_ns`` is its arrival (wall clock, ns)."""
+        att = None
+        if attachment is not None:
+            try:
+                att = codec.Attachment.from_bytes(attachment)
+            except MessageError:  # another format: keep the payload, count it
+                self.foreign_attachments += 1
+        mode = smp.ATT_RMW if att is not None else (smp.ATT_NONE if attachment is None else smp.ATT_FOREIGN)
+        gid = att.gid if att is not None else None
+        seq_high, seq_low = smp.split_sequence(att.sequence_number) if att is not None else (0, 0)
+        channel_id = self._channels.get((key, encoding, gid, seq_high))
+        if channel_id is None:
+            channel_id = self._register_channel(key, encoding, gid, seq_high, mode)
+        if att is not None:
+            stream = self._streams.get((key, att.gid))
+            if stream is None:
+                stream = self._streams[(key, att.gid)] = StreamLoss(key, smp.ros_topic(key), att.gid.hex())
+            stream.update(att.sequence_number)
+            self._loss_dirty = True
+        # strictly increasing log times: every reader then gives the arrival order
+        log_time_ns = max(log_time_ns, self._last_log_time_ns + 1)
+        self._last_log_time_ns = log_time_ns
+        self._writer.add_message(channel_id, log_time=log_time_ns, data=payload,
+                                 publish_time=att.source_timestamp_ns if att is not None else log_time_ns, sequence=seq_low)
+        self.messages += 1
+        self.bytes_in += len(payload)
+        if self._file.unsynced:  # the writer just closed a full chunk
+            self._after_chunk_closed()
+        elif self._chunk_opened_s is None:
+            self._chunk_opened_s = self._clock()
+
+    def tick(self) -> None:
+        """Periodic duties (call a few times a second, also when idle): close an old chunk,
+        write the loss counts."""
+        now = self._clock()
+        if self._chunk_opened_s is not None and now - self._chunk_opened_s >= self._chunk_max_age_s:
+            self._close_chunk()
+        if self._loss_dirty and now - self._last_loss_s >= self._loss_period_s:
+            self._write_loss(final=False)
+
+    def has_seen(self, key: str, attachment: bytes | None) -> bool:
+        """Whether a sample with this attachment (publisher, sequence) was already recorded
+        (a latched sample fetched with a ``get`` may also arrive live)."""
+        try:
+            att = codec.Attachment.from_bytes(attachment)
+        except MessageError:
+            return False
+        stream = self._streams.get((key, att.gid))
+        return stream is not None and att.sequence_number <= stream.last_sequence
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record (written at once, outside the chunks)."""
+        self._writer.add_metadata(name, data)
+        self._file.sync()
+
+    def loss(self) -> list[StreamLoss]:
+        """Current loss counts, one entry per publisher stream."""
+        return list(self._streams.values())
+
+    def close(self) -> None:
+        """Write the final loss counts, the summary and the indexes; idempotent."""
+        if self.closed:
+            return
+        self.closed = True
+        self._write_loss(final=True)
+        self._writer.finish()
+        self._file.sync()
+        self._file.close()
+
+    def __enter__(self) -> McapRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals ---------------------------------------------------------------------
+    def _schema_for(self, type_name: str | None) -> int:
+        if not type_name:
+            return 0
+        if type_name not in self._schemas:
+            if codec.known(type_name):
+                self._schemas[type_name] = self._writer.register_schema(
+                    type_name, SCHEMA_ENCODING, codec.msgdef(type_name).encode())
+            else:  # a type the typestore does not know: recorded schemaless (replayable, not decodable)
+                self.unknown_types.add(type_name)
+                self._schemas[type_name] = 0
+        return self._schemas[type_name]
+
+    def _register_channel(self, key: str, encoding: str, gid: bytes | None, seq_high: int, mode: str) -> int:
+        schema_id = self._schema_for(codec.typename_of(encoding))
+        metadata = {smp.META_KEY: key, smp.META_ENCODING: encoding, smp.META_GID: gid.hex() if gid else "",
+                    smp.META_SEQ_HIGH: str(seq_high), smp.META_ATTACHMENT: mode}
+        channel_id = self._writer.register_channel(smp.ros_topic(key), MESSAGE_ENCODING, schema_id, metadata)
+        self._channels[(key, encoding, gid, seq_high)] = channel_id
+        return channel_id
+
+    def _close_chunk(self) -> None:
+        # mcap 1.6 has no public "close the open chunk" (foxglove/mcap PR #1839 adds
+        # Writer.flush()); the C++ writer's closeLastChunk() is what this does.
+        flush = getattr(self._writer, "flush", None)
+        if callable(flush):
+            flush()
+        else:
+            self._writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
+        self._after_chunk_closed()
+
+    def _after_chunk_closed(self) -> None:
+        self._file.sync()
+        self._chunk_opened_s = None
+
+    def _write_run_metadata(self) -> None:
+        r = self.run
+        self._writer.add_metadata(META_RUN, {
+            "mmpc_version": r.mmpc_version, "git_describe": r.git_describe, "robot": r.robot,
+            "seed": "" if r.seed is None else str(r.seed), "start_time_ns": str(time.time_ns()),
+            "launch_config_path": r.launch_config_path, "urdf_path": r.urdf_path, **r.extra,
+        })
+        if r.launch_config_text:
+            self._writer.add_metadata(META_LAUNCH, {"path": r.launch_config_path, "text": r.launch_config_text})
+        if r.urdf_text:
+            self._writer.add_metadata(META_URDF, {"path": r.urdf_path, "text": r.urdf_text})
+        self._file.sync()
+
+    def _write_loss(self, *, final: bool) -> None:
+        streams = [asdict(s) for s in self._streams.values()]
+        self._writer.add_metadata(META_LOSS, {
+            "final": str(final).lower(), "time_ns": str(time.time_ns()),
+            "received": str(sum(s["received"] for s in streams)), "lost": str(sum(s["lost"] for s in streams)),
+            "out_of_order": str(sum(s["out_of_order"] for s in streams)),
+            "foreign_attachments": str(self.foreign_attachments), "streams": json.dumps(streams),
+        })
+        self._file.sync()
+        self._last_loss_s = self._clock()
+        self._loss_dirty = False
