@@ -1,0 +1,233 @@
+"""The two ways of solving the NLP of :mod:`mmpc.nmpc.ocp`, behind one small interface.
+
+``IpoptBackend`` is the paper's: the whole NLP in CasADi SX, IPOPT with MUMPS and the exact
+Hessian of the Lagrangian, warm started from the shifted previous solution (primal).
+
+``RtiBackend`` is a Gauss-Newton SQP in the real-time iteration form (Diehl et al. 2005):
+each iteration linearises the constraints at the current iterate and solves one convex QP
+with HPIPM (Riccati-based, it uses the stage structure of multiple shooting). The objective
+(16) is a sum of squares of residuals affine in w, so its Hessian, the Gauss-Newton matrix,
+is constant for a given reference; the second derivatives of the dynamics and of
+det(J J^T), where most of an exact-Hessian solve goes, are never formed. The stage functions
+(the model of eq. 12 and the singularity function) are compiled to C once (cached on disk)
+and called from a CasADi MX function that assembles g and its Jacobian: one call for the
+linearisation, one for the QP. ``rti_iterations = 1`` is the real-time iteration; more
+iterations (until the step is below ``rti_step_tol``) converge, from a warm start, to the same
+KKT point as IPOPT (from a cold start far from the goal the full-step Gauss-Newton iterates
+can cycle: see the README).
+
+Both return a :class:`SolveOutcome`; neither raises on a failed solve.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from enum import IntEnum
+
+import casadi as ca
+import numpy as np
+
+from mmpc.errors import SolverError
+from mmpc.nmpc.codegen import CompileInfo, compile_functions
+from mmpc.nmpc.config import NmpcConfig
+from mmpc.nmpc.ocp import NP, NmpcOcp, StageFunctions
+
+__all__ = ["Status", "SolveOutcome", "RtiBackend", "IpoptBackend", "make_backend"]
+
+#: HPIPM bounds every variable (CasADi's interface); an infinite bound is replaced by this. With
+#: CasADi's default, 1e8, HPIPM cannot bring its complementarity gap below ~1e-9 (measured: it
+#: stops at its iteration limit at the optimum); no QP step comes anywhere near 1e4.
+QP_INF = 1e4
+
+
+class Status(IntEnum):
+    """Solve status (``NmpcResult.status``): 0 is success, the rest say why a fallback was used."""
+    SOLVED = 0             # converged (ipopt), or the real-time iteration's QP(s) solved
+    NOT_CONVERGED = 1      # iteration limit without convergence (ipopt)
+    TIME_BUDGET = 2        # the solve took longer than time_budget_s
+    SOLVER_FAILED = 3      # QP / NLP failure (infeasible, step failure, ...)
+    NON_FINITE = 4         # NaN or inf in the solution
+    OUTSIDE_U = 5          # the solver's command is outside U beyond the tolerance
+    BAD_INPUT = 6          # the measured state or the reference is not finite / wrong size
+    EXCEPTION = 7          # anything else (caught, never raised in the loop)
+
+
+@dataclass
+class SolveOutcome:
+    w: np.ndarray           # the solution (or last iterate)
+    lam_g: np.ndarray
+    lam_w: np.ndarray
+    status: Status
+    status_text: str
+    iterations: int
+    cost: float
+    converged: bool         # a KKT point to the backend's tolerance (RTI: step below rti_step_tol)
+
+
+class RtiBackend:
+    """Gauss-Newton SQP / real-time iteration on HPIPM with compiled stage functions."""
+
+    name = "rti"
+
+    def __init__(self, ocp: NmpcOcp, config: NmpcConfig):
+        self.ocp, self.config = ocp, config
+        t0 = time.perf_counter()
+        if config.codegen:
+            ext, self.compile_info = compile_functions(
+                "mmpc_stage", [ocp.sx.dynamics, ocp.sx.singularity], config.codegen_opt_level)
+            fns = StageFunctions(ext["mmpc_dyn"], ext["mmpc_sing"])
+        else:
+            fns, self.compile_info = ocp.sx, CompileInfo(None, False, 0.0, 0)
+        # linearisation of the constraints: g(w) and dg/dw in one call (MX over the stage functions)
+        w = ca.MX.sym("w", ocp.nw)
+        g, self.lbg, self.ubg = ocp.constraints(w, fns)
+        self._lin = ca.Function("rti_lin", [w], [g, ca.jacobian(g, w)], ["w"], ["g", "jac_g"])
+        # objective: value and gradient; its Hessian (Gauss-Newton, exact here) depends on p only
+        ws, ps = ca.SX.sym("w", ocp.nw), ca.SX.sym("p", NP)
+        f = ocp.objective(ws, ps)
+        hess_f, grad_f = ca.hessian(f, ws)
+        if ca.depends_on(hess_f, ws):  # would mean a residual is not affine: then this is not Gauss-Newton
+            raise SolverError("rti: the objective's Hessian depends on w; the Gauss-Newton form assumes affine residuals")
+        self._cost = ca.Function("rti_cost", [ws, ps], [f, grad_f], ["w", "p"], ["f", "grad_f"])
+        self._hess = ca.Function("rti_hess", [ps], [hess_f], ["p"], ["H"])
+        # f is quadratic in w: f(w) = f0 + c^T w + w^T H w / 2, grad f = c + H w. H, c, f0 are
+        # computed once per reference; each iteration then needs no call for the objective.
+        self._quad_p: np.ndarray | None = None
+        self._H = self._c = None
+        self._H_rows = self._H_cols = self._H_vals = None
+        self._f0 = 0.0
+        jac_sp = self._lin.sparsity_out(1)
+        self._qp = ca.conic("rti_qp", "hpipm", {"h": hess_f.sparsity(), "a": jac_sp}, self._qp_options(ocp, config))
+        self.build_time_s = time.perf_counter() - t0
+
+    @staticmethod
+    def _qp_options(ocp: NmpcOcp, config: NmpcConfig) -> dict:
+        """HPIPM with the stage structure of multiple shooting. Mode speed_abs: an absolute test on
+        the complementarity gap; the relative modes stall at the optimum here (measured on
+        closed-loop QPs of scenario 8). (qrqp failed the first QP of scenario 2 at its iteration
+        limit and OSQP ended "solved inaccurate": measured, not offered.)"""
+        N = ocp.N
+        return {"error_on_fail": False, "N": N, "nx": [20] * (N + 1), "nu": [10] * N + [0], "ng": ocp.ng_stage,
+                "inf": QP_INF, "hpipm": {"mode": "speed_abs", "iter_max": config.qp_max_iter, "res_m_max": config.qp_tol}}
+
+    def solve(self, w0: np.ndarray, lam_g0: np.ndarray, lam_w0: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
+              p: np.ndarray, time_budget_s: float | None, max_iterations: int | None = None) -> SolveOutcome:
+        cfg = self.config
+        t0 = time.perf_counter()
+        if self._quad_p is None or not np.array_equal(self._quad_p, p):
+            self._set_reference(p)
+        w, lam_g, lam_w = w0.copy(), lam_g0.copy(), lam_w0.copy()
+        n_iter = max_iterations or cfg.rti_iterations
+        status, text, converged, it = Status.SOLVED, "rti step", False, 0
+        for it in range(1, n_iter + 1):
+            g, jac_g = self._lin(w)
+            g = g.full().ravel()
+            r = self._qp(h=self._H, g=self._c + self._H_times(w), a=jac_g, lba=self.lbg - g, uba=self.ubg - g,
+                         lbx=lbw - w, ubx=ubw - w)
+            stats = self._qp.stats()
+            if not stats.get("success", False):
+                status = Status.SOLVER_FAILED
+                text = f"qp failed (hpipm status {stats.get('return_status', '?')}) at iteration {it}"
+                break
+            dw = r["x"].full().ravel()
+            if not np.all(np.isfinite(dw)):
+                status, text = Status.NON_FINITE, f"non-finite QP step at iteration {it}"
+                break
+            lam_g = r["lam_a"].full().ravel()
+            lam_w = r["lam_x"].full().ravel()
+            w += dw                                   # full steps (no globalisation: see the README)
+            if np.max(np.abs(dw)) < cfg.rti_step_tol:
+                converged, text = True, f"converged (step < {cfg.rti_step_tol:g})"
+                break
+            elapsed = time.perf_counter() - t0
+            if time_budget_s is not None and elapsed > time_budget_s:
+                break
+            if cfg.rti_iteration_budget_s is not None and elapsed * (it + 1) / it > cfg.rti_iteration_budget_s:
+                text = f"iteration budget ({it} iterations)"
+                break                                 # the next iteration would end after the budget
+        else:
+            text = "rti step" if n_iter == 1 else f"iteration limit ({n_iter})"
+        cost = self._f0 + float(self._c @ w + 0.5 * w @ self._H_times(w)) if status == Status.SOLVED else float("nan")
+        return SolveOutcome(w, lam_g, lam_w, status, text, it, cost, converged)
+
+    def _H_times(self, w: np.ndarray) -> np.ndarray:
+        """H w with the sparse H (block diagonal; a dense product would cost O(n^2) and threads)."""
+        return np.bincount(self._H_rows, weights=self._H_vals * w[self._H_cols], minlength=w.shape[0])
+
+    def _set_reference(self, p: np.ndarray) -> None:
+        """The objective's quadratic form for reference p (the Gauss-Newton Hessian H, exact here)."""
+        self._H = self._hess(p)
+        rows, cols = self._H.sparsity().get_triplet()
+        self._H_rows, self._H_cols = np.asarray(rows), np.asarray(cols)
+        self._H_vals = np.asarray(self._H.nonzeros())
+        f0, c = self._cost(np.zeros(self.ocp.nw), p)
+        self._f0, self._c = float(f0), c.full().ravel()
+        self._quad_p = p.copy()
+
+
+class IpoptBackend:
+    """The paper's solver: CasADi + IPOPT (MUMPS, exact Hessian), the NLP in SX."""
+
+    name = "ipopt"
+
+    def __init__(self, ocp: NmpcOcp, config: NmpcConfig):
+        self.ocp, self.config = ocp, config
+        t0 = time.perf_counter()
+        nlp = ocp.nlp_sx()
+        self.lbg, self.ubg = nlp["lbg"], nlp["ubg"]
+        opts = {
+            "print_time": False, "error_on_fail": False,
+            # bound_relax_factor 0: IPOPT's default relaxes every bound by 1e-8 (relative), i.e. it
+            # would solve a slightly larger problem than the other backend (measured: 1.5e-6
+            # relative cost difference at a state with an active joint-speed bound)
+            "ipopt": {"print_level": 0, "sb": "yes", "tol": config.ipopt_tol, "max_iter": config.max_iter,
+                      "linear_solver": "mumps", "hessian_approximation": "exact", "bound_relax_factor": 0.0},
+        }
+        self._opts = opts
+        self._solver = ca.nlpsol("nmpc_ipopt", "ipopt", {k: nlp[k] for k in ("x", "p", "f", "g")}, opts)
+        self._solver_budget: dict[float, ca.Function] = {}
+        self.compile_info = CompileInfo(None, False, 0.0, 0)
+        self.build_time_s = time.perf_counter() - t0
+        self._nlp = {k: nlp[k] for k in ("x", "p", "f", "g")}
+
+    def _solver_for(self, time_budget_s: float | None) -> ca.Function:
+        """IPOPT with max_wall_time = the budget (one solver per budget value, built on first use)."""
+        if time_budget_s is None:
+            return self._solver
+        key = round(float(time_budget_s), 6)
+        if key not in self._solver_budget:
+            opts = {**self._opts, "ipopt": {**self._opts["ipopt"], "max_wall_time": key}}
+            self._solver_budget[key] = ca.nlpsol("nmpc_ipopt", "ipopt", self._nlp, opts)
+        return self._solver_budget[key]
+
+    def prepare(self, time_budget_s: float | None) -> None:
+        """Build the solver for this budget now (not inside the loop)."""
+        self._solver_for(time_budget_s)
+
+    def solve(self, w0: np.ndarray, lam_g0: np.ndarray, lam_w0: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
+              p: np.ndarray, time_budget_s: float | None, max_iterations: int | None = None) -> SolveOutcome:
+        solver = self._solver_for(time_budget_s)
+        r = solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg, lam_x0=lam_w0, lam_g0=lam_g0)
+        stats = solver.stats()
+        text = str(stats.get("return_status", "?"))
+        w = r["x"].full().ravel()
+        if stats.get("success", False) or text in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            status, converged = Status.SOLVED, True
+        elif text == "Maximum_WallTime_Exceeded" or text == "Maximum_CpuTime_Exceeded":
+            status, converged = Status.TIME_BUDGET, False
+        elif text == "Maximum_Iterations_Exceeded":
+            status, converged = Status.NOT_CONVERGED, False
+        else:
+            status, converged = Status.SOLVER_FAILED, False
+        if not np.all(np.isfinite(w)):
+            status, converged = Status.NON_FINITE, False
+        return SolveOutcome(w, r["lam_g"].full().ravel(), r["lam_x"].full().ravel(), status, text,
+                            int(stats.get("iter_count", 0)), float(r["f"]), converged)
+
+
+def make_backend(ocp: NmpcOcp, config: NmpcConfig):
+    if config.backend == "ipopt":
+        return IpoptBackend(ocp, config)
+    if config.backend == "rti":
+        return RtiBackend(ocp, config)
+    raise SolverError(f"NmpcConfig.backend: unknown backend {config.backend!r} (expected rti or ipopt)")

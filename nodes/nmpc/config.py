@@ -1,0 +1,167 @@
+"""The NMPC's settings: one typed dataclass, units in the names, defaults = the paper (Section 4).
+
+    cfg = NmpcConfig()                                   # tau 0.15 s, N = 5, the paper's weights
+    cfg = NmpcConfig(backend="ipopt", horizon=10)        # the paper's solver, a longer horizon
+    cfg = mmpc.config.from_dict(NmpcConfig, {...}, source="planner.yaml")   # from a file
+
+Weights are a scalar (times the identity, as in the paper) or the full diagonal. Everything the
+OCP needs from the robot (joint limits, speed limits, the wheel map H) comes from the URDF
+through :class:`mmpc.model.robot.RobotModel`, not from here.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Literal
+
+import numpy as np
+
+from mmpc.errors import ConfigError
+
+__all__ = ["NmpcConfig", "Backend", "BACKENDS"]
+
+Backend = Literal["rti", "ipopt"]
+BACKENDS: tuple[str, ...] = ("rti", "ipopt")
+
+Weight = float | tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """The OCP of eq. (14) and how it is solved. Defaults reproduce Section 4 of the paper.
+
+    Problem (eq. 14-16):
+      tau_s, horizon                 sampling time and N
+      Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (16); scalar or diagonal
+      ee_box_lower_m/upper_m         the end-effector box of X (world frame)
+      ee_box_margin_m                the box is backed off by this on predicted stages: the
+                                     worst one-step error of the Euler model at the speed
+                                     limits (measured, see tests/test_nmpc_ocp.py), so a
+                                     predicted position inside the tightened box lands inside
+                                     the real box at the plant
+      eps_manipulability             threshold of the singularity constraint det(J J^T) >= eps
+                                     (eq. 14e, with the 6x7 geometric Jacobian); see README
+      singularity_form               "det": det(J J^T) >= eps (the paper's form), "log_det":
+                                     log det(J J^T) >= log eps (same set, better scaled)
+    Solution:
+      backend                        "rti" (Gauss-Newton SQP real-time iteration on hpipm,
+                                     compiled stage functions) or "ipopt" (the paper's: exact
+                                     Hessian, MUMPS)
+      rti_iterations                 at most this many SQP iterations per solve for "rti" (1 = the
+                                     pure real-time iteration)
+      rti_step_tol                   ... stopping early when a step's inf-norm is below this: one
+                                     iteration a period at steady progress, more in transients
+      rti_iteration_budget_s         ... and starting no further iteration that would end after this
+                                     much wall time (None: no limit; a solve stays usable, unlike
+                                     one that overruns time_budget_s)
+      qp_max_iter, qp_tol            HPIPM's iteration limit and complementarity tolerance ("rti")
+      max_iter, ipopt_tol            IPOPT's iteration limit and tolerance
+      time_budget_s                  a solve taking longer fails (-> fallback); None: no budget
+      half_turn_seed, half_turn_threshold_rad
+                                     at a cold start whose orientation error is within the
+                                     threshold of a half turn, seed the first guess with a
+                                     rotation in a chosen direction (see half_turn.py)
+      reference_jump_m / _rad        a reference that moves more than this is a new task: the
+                                     warm start is dropped (a cold start)
+      command_tol                    relative tolerance on U before a returned command counts as
+                                     outside U (within it the command is clipped onto U)
+      codegen, codegen_opt_level     compile the stage functions to C (cached on disk)
+    """
+
+    # --- the problem (paper, Section 4)
+    tau_s: float = 0.15
+    horizon: int = 5
+    Q_p: Weight = 2.0
+    Q_theta: Weight = 15.0
+    S_p: Weight = 2.0
+    S_theta: Weight = 15.0
+    R: Weight = 1.0
+    ee_box_lower_m: tuple[float, float, float] = (-3.0, -3.0, 0.4)
+    ee_box_upper_m: tuple[float, float, float] = (3.0, 3.0, 1.43)
+    ee_box_margin_m: tuple[float, float, float] = (0.013, 0.013, 0.007)
+    eps_manipulability: float = 1e-6
+    singularity_form: Literal["det", "log_det"] = "det"
+    # --- the solver
+    backend: Backend = "rti"
+    rti_iterations: int = 10
+    rti_step_tol: float = 1e-2
+    rti_iteration_budget_s: float | None = 0.010
+    qp_max_iter: int = 50
+    qp_tol: float = 1e-10
+    max_iter: int = 200
+    ipopt_tol: float = 1e-8
+    time_budget_s: float | None = 0.15
+    half_turn_seed: bool = True
+    half_turn_threshold_rad: float = 0.35
+    reference_jump_m: float = 0.01
+    reference_jump_rad: float = 0.02
+    command_tol: float = 1e-6
+    codegen: bool = True
+    codegen_opt_level: Literal["-O0", "-O1", "-O2", "-O3"] = "-O1"
+
+    def __post_init__(self) -> None:
+        def bad(name: str, expected: str) -> ConfigError:
+            return ConfigError(f"NmpcConfig '{name}': expected {expected}, got {getattr(self, name)!r}")
+
+        for name in ("tau_s", "eps_manipulability", "rti_step_tol", "qp_tol", "ipopt_tol", "command_tol",
+                     "reference_jump_m", "reference_jump_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise bad(name, "a finite number > 0")
+        for name in ("horizon", "rti_iterations", "qp_max_iter", "max_iter"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise bad(name, "an integer >= 1")
+        for name in ("time_budget_s", "rti_iteration_budget_s"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise bad(name, "a number > 0 (s) or None")
+        if not 0.0 < self.half_turn_threshold_rad < math.pi:
+            raise bad("half_turn_threshold_rad", "a number in (0, pi)")
+        if self.backend not in BACKENDS:
+            raise bad("backend", f"one of {', '.join(BACKENDS)}")
+        for name, n in (("Q_p", 3), ("S_p", 3), ("Q_theta", 9), ("S_theta", 9), ("R", 10)):
+            d = self._diag(name, n)
+            if not np.all(d >= 0) or (name == "R" and not np.all(d > 0)):
+                raise bad(name, "non-negative weights (R positive)" )
+        lo, hi, margin = (np.asarray(v, float) for v in (self.ee_box_lower_m, self.ee_box_upper_m, self.ee_box_margin_m))
+        if lo.shape != (3,) or hi.shape != (3,) or margin.shape != (3,) or not np.all(np.isfinite(np.r_[lo, hi, margin])):
+            raise bad("ee_box_lower_m", "three finite numbers each for the box and its margin")
+        if np.any(margin < 0) or np.any(lo + margin >= hi - margin):
+            raise bad("ee_box_margin_m", "margins >= 0 that leave a non-empty box")
+
+    def _diag(self, name: str, n: int) -> np.ndarray:
+        v = getattr(self, name)
+        d = np.full(n, float(v)) if isinstance(v, (int, float)) else np.asarray(v, float).reshape(-1)
+        if d.shape != (n,) or not np.all(np.isfinite(d)):
+            raise ConfigError(f"NmpcConfig '{name}': expected a scalar or {n} finite numbers, got {v!r}")
+        return d
+
+    # weights as diagonals (eq. 16)
+    @property
+    def Q_p_diag(self) -> np.ndarray:
+        return self._diag("Q_p", 3)
+
+    @property
+    def Q_theta_diag(self) -> np.ndarray:
+        return self._diag("Q_theta", 9)
+
+    @property
+    def S_p_diag(self) -> np.ndarray:
+        return self._diag("S_p", 3)
+
+    @property
+    def S_theta_diag(self) -> np.ndarray:
+        return self._diag("S_theta", 9)
+
+    @property
+    def R_diag(self) -> np.ndarray:
+        return self._diag("R", 10)
+
+    def with_(self, **changes) -> "NmpcConfig":
+        """A copy with some fields changed (validated again)."""
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise ConfigError(f"NmpcConfig: unknown key(s) {', '.join(unknown)} (expected one of: {', '.join(sorted(known))})")
+        return replace(self, **changes)

@@ -1,0 +1,341 @@
+"""The NMPC as a controller: measured state and reference in, a command in U out, never an exception.
+
+    nmpc = Nmpc(robot, NmpcConfig())                       # builds (and compiles) everything once
+    result = nmpc.solve(MeasuredState(base_pose, q, p_world_ee, R_world_ee), (p_ref, R_ref))
+    result.u, result.qdot, result.fallback                 # the command and where it came from
+
+Each solve is warm started from the previous solution shifted by one stage. A reference that
+moves by more than ``reference_jump_m`` / ``reference_jump_rad`` (or :meth:`Nmpc.reset`)
+starts cold: the measured state repeated, zero controls, and the half-turn seed of
+:mod:`mmpc.nmpc.half_turn` when the reference is about a half turn away.
+
+Failure handling (``result.fallback``):
+- ``none``: the solver's first control, checked against U (|H u|_inf <= omega_max,
+  |qdot|_inf <= qdot_max) and clipped onto it if it is outside by no more than
+  ``command_tol`` (relative; ``result.clipped``), else the solve counts as failed;
+- ``shifted``: the solve failed or overran ``time_budget_s``: the next control of the last
+  good solution, if the rest of that plan, simulated from the measured state with the
+  prediction model, still meets the OCP's constraints;
+- ``zero``: otherwise (or on bad input): zero base twist and joint speeds (always in U).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from mmpc.model.mecanum import scale_to_wheel_limit
+from mmpc.model.pose import orientation_error_metric, project_so3, rotation_angle
+from mmpc.model.prediction import NU, NX
+from mmpc.model.robot import RobotModel
+from mmpc.nmpc.backends import SolveOutcome, Status, make_backend
+from mmpc.nmpc.config import NmpcConfig
+from mmpc.nmpc.half_turn import half_turn_controls, half_turn_direction
+from mmpc.nmpc.ocp import NmpcOcp
+
+__all__ = ["Nmpc", "MeasuredState", "Reference", "NmpcResult", "Fallback"]
+
+Fallback = Literal["none", "shifted", "zero"]
+
+
+@dataclass(frozen=True)
+class MeasuredState:
+    """What the NMPC is given each period (world = odom frame)."""
+    base_pose: np.ndarray    # (x_m, y_m, yaw_rad) of base_link
+    q: np.ndarray            # (7,) arm joint angles, rad
+    p_world_ee: np.ndarray   # (3,) m
+    R_world_ee: np.ndarray   # (3, 3)
+
+
+@dataclass(frozen=True)
+class Reference:
+    p_world_ee: np.ndarray   # (3,) m
+    R_world_ee: np.ndarray   # (3, 3)
+
+
+@dataclass(frozen=True)
+class NmpcResult:
+    u: np.ndarray                      # (3,) base twist in base_link: forward m/s, left m/s, yaw rad/s
+    qdot: np.ndarray                   # (7,) rad/s
+    fallback: Fallback
+    status: int                        # Status: 0 solved, else why the fallback was used
+    status_text: str
+    iterations: int
+    solve_time_s: float                # wall time of the whole solve() call
+    solve_cpu_time_s: float            # CPU time of this process during it (the load of other processes excluded)
+    cost: float                        # J of eq. (16) at the solution (nan on failure)
+    backend: str
+    position_error_m: float            # |p - p_ref| at the measured state
+    orientation_error: float           # E^theta = 3 - tr(R R_ref^T), eq. (17), at the measured state
+    predicted_p_world_ee: np.ndarray   # (N+1, 3) the predicted ee path (the measured state repeated on failure)
+    predicted_theta: np.ndarray        # (N+1, 9) the predicted f(R_world_ee) (Euler-integrated: not on SO(3))
+    planned_controls: np.ndarray       # (N, 10) the plan [u, qdot] per stage (row 0 is the command)
+    clipped: bool = False              # the solver's command was (slightly) outside U and was clipped
+    u_violation: float = 0.0           # how far (relative) the solver's command was outside U
+    cold_start: bool = False
+    half_turn_seed: bool = False
+    converged: bool = False            # the backend reached a KKT point to its tolerance
+
+    @property
+    def predicted_R_world_ee(self) -> np.ndarray:
+        """(N+1, 3, 3) the predicted orientations, projected onto SO(3) (computed when asked)."""
+        return np.stack([project_so3(t.reshape(3, 3, order="F")) for t in self.predicted_theta])
+
+    @property
+    def success(self) -> bool:
+        return self.status == Status.SOLVED
+
+    @property
+    def command(self) -> np.ndarray:
+        return np.concatenate([self.u, self.qdot])
+
+
+@dataclass
+class _Plan:
+    """The last good solution, for the shifted fallback."""
+    U: np.ndarray        # (N, 10)
+    age: int = 0         # solves since it was computed
+
+
+class Nmpc:
+    """The OCP of eq. (14) and one backend, built once; ``solve`` once a control period."""
+
+    def __init__(self, robot: RobotModel, config: NmpcConfig | None = None):
+        t0 = time.perf_counter()
+        self.robot = robot
+        self.config = config = config if config is not None else NmpcConfig()
+        self.ocp = ocp = NmpcOcp(robot, config)
+        self.backend = make_backend(ocp, config)
+        if hasattr(self.backend, "prepare"):
+            self.backend.prepare(config.time_budget_s)
+        self.N = ocp.N
+        # buffers, allocated once
+        self._lbw, self._ubw = ocp.lbw.copy(), ocp.ubw.copy()
+        self._w = np.zeros(ocp.nw)
+        self._lam_g = np.zeros(self.backend.lbg.shape[0])
+        self._lam_w = np.zeros(ocp.nw)
+        self._warm = False
+        self._plan: _Plan | None = None
+        self._ref: tuple[np.ndarray, np.ndarray] | None = None
+        self._predict = ocp.model.f_mm_fn
+        self.build_time_s = time.perf_counter() - t0
+
+    @property
+    def compile_info(self):
+        return self.backend.compile_info
+
+    def reset(self) -> None:
+        """Forget the warm start and the last good plan (the next solve starts cold)."""
+        self._warm = False
+        self._plan = None
+
+    # ------------------------------------------------------------------ the control step
+    def solve(self, measured: MeasuredState, reference) -> NmpcResult:
+        """One control period. Never raises: failures come back as a fallback command."""
+        t0 = (time.perf_counter(), time.process_time())
+        try:
+            return self._solve(measured, reference, t0)
+        except Exception as exc:  # noqa: BLE001 - the loop must go on; say what happened
+            self._warm = False    # the buffers may be half-written: start the next solve cold
+            self._plan = None
+            return self._zero_result(t0, Status.EXCEPTION, f"{type(exc).__name__}: {exc}", measured, reference)
+
+    def _solve(self, measured: MeasuredState, reference, t0: tuple[float, float]) -> NmpcResult:
+        cfg, ocp = self.config, self.ocp
+        p_ref, R_ref = _reference(reference)
+        x_hat = _state(measured)
+        if x_hat is None or p_ref is None:
+            return self._zero_result(t0, Status.BAD_INPUT, "measured state or reference not finite / wrong size",
+                                     measured, reference)
+        cold = not self._warm or self._reference_moved(p_ref, R_ref)
+        self._ref = (p_ref, R_ref)
+        seeded = False
+        if cold:
+            self._plan = None
+            seeded = self._cold_guess(x_hat, measured, R_ref)
+        else:
+            self._shift_guess()
+        ocp.set_initial_state(self._lbw, self._ubw, x_hat)
+        self._w[ocp.x_slice(0)] = x_hat
+        p = ocp.parameters(p_ref, R_ref)
+        budget = cfg.time_budget_s
+        out = self.backend.solve(self._w, self._lam_g, self._lam_w, self._lbw, self._ubw, p, budget)
+        status, text = out.status, out.status_text
+        if status == Status.SOLVED and budget is not None and time.perf_counter() - t0[0] > budget:
+            status, text = Status.TIME_BUDGET, f"{text}; took longer than the budget {budget:g} s"
+        u_cmd, violation, clipped = None, 0.0, False
+        if status == Status.SOLVED:
+            u_cmd, violation = self._command_in_U(out.w[ocp.u_slice(0)])
+            if u_cmd is None:
+                status, text = Status.OUTSIDE_U, f"command outside U by {violation:.3g} (relative)"
+            clipped = violation > 0.0
+        if status != Status.SOLVED:
+            return self._fallback(t0, status, text, out, x_hat, measured, p_ref, R_ref, cold, seeded)
+        # success: keep the solution as the warm start and as the plan for the fallback
+        self._w[:], self._lam_g[:], self._lam_w[:] = out.w, out.lam_g, out.lam_w
+        self._warm = True
+        X, U = ocp.unpack(out.w)
+        self._plan = _Plan(U.copy(), 0)
+        return self._result(t0, u_cmd, "none", status, text, out.iterations, out.cost, X, U, measured, p_ref, R_ref,
+                            clipped=clipped, violation=violation, cold=cold, seeded=seeded, converged=out.converged)
+
+    # ------------------------------------------------------------------ warm and cold starts
+    def _reference_moved(self, p_ref: np.ndarray, R_ref: np.ndarray) -> bool:
+        if self._ref is None:
+            return True
+        p_old, R_old = self._ref
+        return (float(np.linalg.norm(p_ref - p_old)) > self.config.reference_jump_m
+                or rotation_angle(R_ref, R_old) > self.config.reference_jump_rad)
+
+    def _shift_guess(self) -> None:
+        """Shift the previous solution by one stage: [x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N, u_{N-1}, x_N].
+
+        (The last control and state are repeated: the slots after the shift still hold them.)
+        Multipliers are not shifted: neither HPIPM nor IPOPT (without warm_start_init_point)
+        reads them."""
+        n = NX + NU
+        self._w[: -n] = self._w[n:].copy()
+
+    def _cold_guess(self, x_hat: np.ndarray, measured: MeasuredState, R_ref: np.ndarray) -> bool:
+        """The measured state repeated, zero controls; with the half-turn seed if it applies."""
+        cfg, ocp = self.config, self.ocp
+        X = np.tile(x_hat, (self.N + 1, 1))
+        U = np.zeros((self.N, NU))
+        seeded = False
+        if cfg.half_turn_seed:
+            choice = half_turn_direction(measured_R(measured), R_ref, np.asarray(measured.q, float),
+                                         float(measured.base_pose[2]), self.robot, cfg.half_turn_threshold_rad)
+            if choice is not None:
+                U = half_turn_controls(choice[0], self.N, ocp.qdot_max_rad_s)
+                for k in range(self.N):
+                    X[k + 1] = np.asarray(self._predict(X[k], U[k], cfg.tau_s)).ravel()
+                seeded = True
+        ocp.pack(X, U, out=self._w)
+        self._lam_g[:] = 0.0
+        self._lam_w[:] = 0.0
+        return seeded
+
+    # ------------------------------------------------------------------ U and the fallbacks
+    def _command_in_U(self, u_full: np.ndarray) -> tuple[np.ndarray | None, float]:
+        """(command clipped onto U, relative violation before clipping); None if beyond command_tol."""
+        ocp = self.ocp
+        u, qdot = np.array(u_full[0:3], float), np.array(u_full[3:10], float)
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(qdot))):
+            return None, float("inf")
+        wheel = float(np.max(np.abs(ocp.H @ u))) / ocp.omega_max_rad_s - 1.0
+        joint = float(np.max(np.abs(qdot) / ocp.qdot_max_rad_s)) - 1.0
+        violation = max(wheel, joint, 0.0)
+        if violation > self.config.command_tol:
+            return None, violation
+        # onto U exactly (a hair inside, so rounding in H u cannot push a wheel over)
+        qdot = np.clip(qdot, -ocp.qdot_max_rad_s, ocp.qdot_max_rad_s)
+        u = scale_to_wheel_limit(ocp.H, u, ocp.omega_max_rad_s * (1.0 - 1e-12))
+        return np.concatenate([u, qdot]), violation
+
+    def _tail_feasible(self, x_hat: np.ndarray, U_tail: np.ndarray) -> bool:
+        """Does the plan's remaining controls, from x_hat with the model, meet the OCP's constraints?"""
+        ocp, cfg = self.ocp, self.config
+        x = x_hat
+        sing = ocp.sx.singularity
+        for u in U_tail:
+            if self._command_in_U(u)[0] is None:
+                return False
+            x = np.asarray(self._predict(x, u, cfg.tau_s)).ravel()
+            q, p = x[12:19], x[0:3]
+            if np.any(q < ocp.q_lower) or np.any(q > ocp.q_upper):
+                return False
+            if np.any(p < ocp.box_lower_m) or np.any(p > ocp.box_upper_m):
+                return False
+            if not float(sing(q)) >= ocp.c_min:
+                return False
+        return True
+
+    def _fallback(self, t0, status, text, out: SolveOutcome, x_hat, measured, p_ref, R_ref, cold, seeded) -> NmpcResult:
+        plan = self._plan
+        self._warm = False   # the failed iterate is no warm start; the next solve starts from the plan or cold
+        if plan is not None:
+            plan.age += 1
+            if plan.age < self.N and self._tail_feasible(x_hat, plan.U[plan.age:]):
+                u_cmd, _ = self._command_in_U(plan.U[plan.age])
+                # warm start the next solve from the rest of the plan
+                X = np.tile(x_hat, (self.N + 1, 1))
+                U = np.vstack([plan.U[plan.age:], np.repeat(plan.U[-1:], plan.age, axis=0)])
+                for k in range(self.N):
+                    X[k + 1] = np.asarray(self._predict(X[k], U[k], self.config.tau_s)).ravel()
+                self.ocp.pack(X, U, out=self._w)
+                self._lam_g[:] = 0.0
+                self._lam_w[:] = 0.0
+                self._warm = True
+                return self._result(t0, u_cmd, "shifted", status, text, out.iterations, float("nan"), X, U,
+                                    measured, p_ref, R_ref, cold=cold, seeded=seeded)
+            self._plan = None
+        return self._zero_result(t0, status, text, measured, (p_ref, R_ref), iterations=out.iterations,
+                                 cold=cold, seeded=seeded)
+
+    # ------------------------------------------------------------------ results
+    def _result(self, t0, u_cmd, fallback, status, text, iterations, cost, X, U, measured, p_ref, R_ref, *,
+                clipped=False, violation=0.0, cold=False, seeded=False, converged=False) -> NmpcResult:
+        p_meas, R_meas = np.asarray(measured.p_world_ee, float), measured_R(measured)
+        return NmpcResult(
+            u=u_cmd[0:3].copy(), qdot=u_cmd[3:10].copy(), fallback=fallback, status=int(status), status_text=text,
+            iterations=int(iterations), solve_time_s=time.perf_counter() - t0[0],
+            solve_cpu_time_s=time.process_time() - t0[1], cost=float(cost),
+            backend=self.backend.name, position_error_m=float(np.linalg.norm(p_meas - p_ref)),
+            orientation_error=orientation_error_metric(R_meas, R_ref), predicted_p_world_ee=X[:, 0:3].copy(),
+            predicted_theta=X[:, 3:12].copy(), planned_controls=np.vstack([u_cmd, U[1:]]), clipped=clipped, u_violation=float(violation), cold_start=cold,
+            half_turn_seed=seeded, converged=converged)
+
+    def _zero_result(self, t0, status, text, measured, reference, iterations: int = 0, cold: bool = False,
+                     seeded: bool = False) -> NmpcResult:
+        N = self.N
+        try:
+            p_meas = np.asarray(measured.p_world_ee, float).reshape(3)
+            R_meas = measured_R(measured)
+            p_ref, R_ref = _reference(reference)
+            e_p = float(np.linalg.norm(p_meas - p_ref)) if p_ref is not None else float("nan")
+            e_r = orientation_error_metric(R_meas, R_ref) if p_ref is not None else float("nan")
+        except Exception:  # noqa: BLE001 - bad input: report what we can
+            p_meas, R_meas, e_p, e_r = np.full(3, np.nan), np.eye(3), float("nan"), float("nan")
+        return NmpcResult(
+            u=np.zeros(3), qdot=np.zeros(7), fallback="zero", status=int(status), status_text=text,
+            iterations=int(iterations), solve_time_s=time.perf_counter() - t0[0],
+            solve_cpu_time_s=time.process_time() - t0[1], cost=float("nan"),
+            backend=self.backend.name, position_error_m=e_p, orientation_error=e_r,
+            predicted_p_world_ee=np.tile(p_meas, (N + 1, 1)),
+            predicted_theta=np.tile(R_meas.reshape(9, order="F"), (N + 1, 1)), planned_controls=np.zeros((N, 10)),
+            cold_start=cold, half_turn_seed=seeded)
+
+
+# ---------------------------------------------------------------------- input helpers
+def measured_R(measured: MeasuredState) -> np.ndarray:
+    return np.asarray(measured.R_world_ee, float).reshape(3, 3)
+
+
+def _state(measured: MeasuredState) -> np.ndarray | None:
+    """x_hat = [p_world_ee, f(R_world_ee), q, yaw] (the prediction state, eq. 12), or None if invalid."""
+    try:
+        p = np.asarray(measured.p_world_ee, float).reshape(3)
+        R = measured_R(measured)
+        q = np.asarray(measured.q, float).reshape(7)
+        yaw = float(np.asarray(measured.base_pose, float).reshape(3)[2])
+    except (TypeError, ValueError, AttributeError):
+        return None
+    x = np.concatenate([p, R.reshape(9, order="F"), q, [yaw]])
+    return x if np.all(np.isfinite(x)) else None
+
+
+def _reference(reference) -> tuple[np.ndarray | None, np.ndarray | None]:
+    try:
+        if isinstance(reference, Reference):
+            p, R = reference.p_world_ee, reference.R_world_ee
+        else:
+            p, R = reference
+        p = np.asarray(p, float).reshape(3)
+        R = np.asarray(R, float).reshape(3, 3)
+    except (TypeError, ValueError):
+        return None, None
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+        return None, None
+    return p, R

@@ -1,0 +1,178 @@
+"""The solver interface: both backends solve the same NLP, commands are always in U, and a
+failing solve falls back as documented (never an exception)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mmpc.model.pose import rot_z
+from mmpc.model.robot import RobotModel
+from mmpc.model.scenarios import load_scenarios
+from mmpc.nmpc import MeasuredState, Nmpc, NmpcConfig, Status
+from mmpc.nmpc.closed_loop import KinematicPlant, run_scenario
+from mmpc.nmpc.half_turn import half_turn_direction
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return RobotModel.load("paper")
+
+
+@pytest.fixture(scope="module")
+def scenarios():
+    return load_scenarios()
+
+
+@pytest.fixture(scope="module")
+def fast(robot):
+    """The fast backend with the paper's settings; no time budget, so that the states the loops
+    below visit do not depend on the machine's load."""
+    return Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+
+
+@pytest.fixture(scope="module")
+def converging(robot):
+    """Both backends run to convergence (the SQP iterated until its step is below 1e-11)."""
+    ipopt = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_tol=1e-12, max_iter=500, time_budget_s=None))
+    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12,
+                                 rti_iteration_budget_s=None,
+                                 time_budget_s=None))
+    return ipopt, sqp
+
+
+def start_of(robot, scenario) -> MeasuredState:
+    return KinematicPlant(robot, scenario.initial_base_pose, scenario.initial_q).measure()
+
+
+def in_U(robot, r, tol=1e-9) -> bool:
+    return (np.max(np.abs(robot.H @ r.u)) <= robot.omega_max_rad_s * (1 + tol)
+            and np.all(np.abs(r.qdot) <= np.asarray(robot.qdot_max_rad_s) * (1 + tol)))
+
+
+@pytest.fixture(scope="module")
+def test_states(robot, scenarios, fast):
+    """Two scenario starts and states along closed loops (fixed steps).
+
+    Not the other starts: there the residuals are large (up to a half turn of orientation
+    error) and the full-step Gauss-Newton SQP, without the Lagrangian's curvature, cycles
+    from a cold start (measured); 25 periods into every loop it converges in 2-20 iterations."""
+    cases = [(f"start of scenario {i}", start_of(robot, scenarios[i]), scenarios[i]) for i in (2, 7)]
+    for i, k in ((1, 150), (3, 75), (4, 40), (5, 25), (6, 50), (8, 100)):
+        r = run_scenario(scenarios[i], fast, t_max_s=k * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True)
+        cases.append((f"scenario {i} after {k} steps", r.states[-1], scenarios[i]))
+    return cases
+
+
+def test_both_backends_solve_the_same_nlp(converging, test_states):
+    """On the same state, IPOPT (exact Hessian) and the Gauss-Newton SQP iterated to convergence
+    reach the same optimum: costs within 1e-6 relative, first controls within 1e-5."""
+    ipopt, sqp = converging
+    for name, m, s in test_states:
+        ipopt.reset()
+        sqp.reset()
+        a = ipopt.solve(m, (s.p_ref, s.R_ref))
+        b = sqp.solve(m, (s.p_ref, s.R_ref))
+        assert a.status == Status.SOLVED and a.converged, (name, a.status_text)
+        assert b.status == Status.SOLVED and b.converged, (name, b.status_text)
+        rel = abs(a.cost - b.cost) / abs(a.cost)
+        print(f"\n{name}: ipopt J = {a.cost:.10g} ({a.iterations} it), sqp J = {b.cost:.10g} ({b.iterations} it), "
+              f"rel {rel:.1e}")
+        assert rel < 1e-6, name
+        np.testing.assert_allclose(a.command, b.command, atol=1e-5, err_msg=name)
+
+
+def test_commands_always_in_U(robot, fast, scenarios):
+    rng = np.random.default_rng(7)
+    for i in range(1, 9):
+        s = scenarios[i]
+        fast.reset()
+        q = np.clip(s.initial_q + rng.normal(0, 0.3, 7), robot.q_lower + 0.1, robot.q_upper - 0.1)
+        m = KinematicPlant(robot, s.initial_base_pose, q).measure()
+        r = fast.solve(m, (s.p_ref, s.R_ref))
+        assert in_U(robot, r)
+        assert r.predicted_p_world_ee.shape == (fast.N + 1, 3)
+        np.testing.assert_allclose(r.predicted_p_world_ee[0], m.p_world_ee)
+
+
+def infeasible_state(robot, scenario) -> MeasuredState:
+    """Joint 4 beyond its upper limit by more than one period at full speed can undo: no feasible plan."""
+    q = np.array(scenario.initial_q, float)
+    q[3] = robot.q_upper[3] + 0.3
+    return KinematicPlant(robot, scenario.initial_base_pose, q).measure()
+
+
+@pytest.mark.parametrize("backend", ["rti", "ipopt"])
+def test_infeasible_state_gives_zero_command(robot, scenarios, backend, fast):
+    nmpc = fast if backend == "rti" else Nmpc(robot, NmpcConfig(backend="ipopt"))
+    nmpc.reset()
+    s = scenarios[2]
+    r = nmpc.solve(infeasible_state(robot, s), (s.p_ref, s.R_ref))
+    assert r.status != Status.SOLVED
+    assert r.fallback == "zero"
+    np.testing.assert_array_equal(r.command, np.zeros(10))
+
+
+def test_failed_solve_after_a_good_one_uses_the_shifted_plan_if_feasible(robot, scenarios):
+    """A solve that overruns its budget returns the next control of the last good plan while the
+    rest of that plan is feasible from the measured state; zero once the plan is used up, and
+    zero at once from a state the plan cannot serve."""
+    nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    s = scenarios[3]
+    plant = KinematicPlant(robot, s.initial_base_pose, s.initial_q)
+    for _ in range(30):
+        r = nmpc.solve(plant.measure(), (s.p_ref, s.R_ref))
+        plant.step(r.u, r.qdot, 0.15)
+    good = nmpc.solve(plant.measure(), (s.p_ref, s.R_ref))
+    assert good.fallback == "none"
+    nmpc.config = nmpc.config.with_(time_budget_s=1e-7)      # every solve from now on overruns
+    for k in range(1, nmpc.N):
+        plant.step(r.u if k > 1 else good.u, r.qdot if k > 1 else good.qdot, 0.15)
+        r = nmpc.solve(plant.measure(), (s.p_ref, s.R_ref))
+        assert r.status == Status.TIME_BUDGET
+        assert r.fallback == "shifted", k
+        np.testing.assert_allclose(r.command, good.planned_controls[k], rtol=1e-9, atol=1e-12)
+        assert in_U(robot, r)
+    r = nmpc.solve(plant.measure(), (s.p_ref, s.R_ref))
+    assert r.fallback == "zero"                               # the plan is used up
+    np.testing.assert_array_equal(r.command, np.zeros(10))
+    # a fresh plan, then an infeasible state: the tail is no longer feasible -> zero
+    nmpc.config = nmpc.config.with_(time_budget_s=None)
+    nmpc.reset()
+    assert nmpc.solve(plant.measure(), (s.p_ref, s.R_ref)).fallback == "none"
+    nmpc.config = nmpc.config.with_(time_budget_s=1e-7)
+    r = nmpc.solve(infeasible_state(robot, s), (s.p_ref, s.R_ref))
+    assert r.fallback == "zero"
+
+
+def test_time_budget_overrun_falls_back(robot, scenarios):
+    nmpc = Nmpc(robot, NmpcConfig(time_budget_s=1e-7))
+    s = scenarios[1]
+    r = nmpc.solve(start_of(robot, s), (s.p_ref, s.R_ref))
+    assert r.status == Status.TIME_BUDGET
+    assert r.fallback == "zero"     # no earlier plan
+    assert in_U(robot, r)
+
+
+def test_bad_input_never_raises(robot, fast, scenarios):
+    s = scenarios[1]
+    m = start_of(robot, s)
+    bad = MeasuredState(m.base_pose, np.full(7, np.nan), m.p_world_ee, m.R_world_ee)
+    r = fast.solve(bad, (s.p_ref, s.R_ref))
+    assert r.status == Status.BAD_INPUT and r.fallback == "zero"
+    r = fast.solve(m, (np.array([0.0, 0.0]), s.R_ref))
+    assert r.status == Status.BAD_INPUT and r.fallback == "zero"
+    r = fast.solve(None, None)
+    assert r.fallback == "zero" and r.status in (Status.BAD_INPUT, Status.EXCEPTION)
+
+
+def test_half_turn_direction(robot, scenarios):
+    """Scenario 8 (Rz(pi) from the identity): the seed turns negatively about z, where q5 has
+    4.55 rad of range instead of 1.25; no seed a quarter turn away."""
+    s = scenarios[8]
+    m = start_of(robot, s)
+    choice = half_turn_direction(m.R_world_ee, s.R_ref, m.q, m.base_pose[2], robot, threshold_rad=0.35)
+    assert choice is not None
+    qdot, _ = choice
+    omega = rot_z(m.base_pose[2]) @ robot.jacobian_base(m.q)[3:6] @ qdot
+    assert omega[2] < 0 and abs(omega[2]) > 10 * np.linalg.norm(omega[:2])
+    assert half_turn_direction(m.R_world_ee, scenarios[2].R_ref, m.q, 0.0, robot, 0.35) is None

@@ -1,0 +1,242 @@
+"""``mmpc bench`` (plain): the OCP benchmark. Not a test: it measures and prints, it asserts nothing.
+
+1. **closed loop**: the Table 1 scenarios in the in-process loop (``mmpc.nmpc.closed_loop``:
+   exact kinematics, no noise, N = 5, the paper's settings) with each backend, scenario by
+   scenario alternating the backends so that both see the same machine load. Per backend,
+   over all closed-loop solves: solve time median / p99 / max / std (ms, the whole
+   ``Nmpc.solve`` call), iterations, failures (solves that needed a fallback), the settling
+   time of each scenario; then the ratio of the medians.
+2. **horizon scaling**: the states the fast backend's N = 5 loop visited (the first
+   ``--scaling-steps`` of each ``--scaling-scenarios``) solved again, in order and warm
+   started, by each backend with N = 5, 10, 20, 40 (no time budget), so every backend and
+   horizon sees the same states.
+
+    mmpc bench                              # everything, a text table
+    mmpc bench --scenarios 1,2 --backends rti --no-scaling --json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["add_arguments", "run", "bench_closed_loop", "bench_horizons"]
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def _names(text: str) -> list[str]:
+    from mmpc.nmpc.config import BACKENDS
+
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in BACKENDS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"expected backends from {', '.join(BACKENDS)}, got {text!r}")
+    return names
+
+
+def add_arguments(parser) -> None:
+    """The OCP benchmark's options, on a parser or an argument group (the dispatcher passes a group)."""
+    g = parser
+    g.add_argument("--scenarios", type=_ints, default=list(range(1, 9)), help="Table 1 scenarios (default 1-8)")
+    g.add_argument("--backends", type=_names, default=["rti", "ipopt"], help="backends (default rti,ipopt)")
+    g.add_argument("--variant", default="paper", help="robot variant (default paper)")
+    g.add_argument("--t-max", type=float, default=180.0, dest="t_max_s", help="simulated time limit per scenario, s")
+    g.add_argument("--hold", type=float, default=5.0, dest="hold_s", help="time inside the thresholds that ends a run, s")
+    g.add_argument("--horizons", type=_ints, default=[5, 10, 20, 40], help="horizons for the scaling (default 5,10,20,40)")
+    g.add_argument("--scaling-scenarios", type=_ints, default=[1, 7], help="scenarios whose states the scaling replays")
+    g.add_argument("--scaling-steps", type=int, default=40, help="states per scaling scenario (default 40)")
+    g.add_argument("--no-scaling", action="store_true", help="skip the horizon scaling")
+    g.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def _stats_ms(times_s) -> dict:
+    t = np.asarray(times_s, float) * 1e3
+    if t.size == 0:
+        return {"n": 0}
+    return {"n": int(t.size), "median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
+            "max_ms": float(np.max(t)), "std_ms": float(np.std(t)), "mean_ms": float(np.mean(t))}
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def _load() -> str:
+    import os
+
+    try:
+        return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def _build(robot, backend: str, **changes):
+    from mmpc.nmpc import Nmpc, NmpcConfig
+
+    cfg = NmpcConfig(backend=backend, **changes)
+    nmpc = Nmpc(robot, cfg)
+    info = nmpc.compile_info
+    return nmpc, {"build_s": nmpc.build_time_s, "compiled": info.library is not None, "cached": info.cached,
+                  "compile_s": info.compile_time_s}
+
+
+def bench_closed_loop(robot, scenarios: list[int], backends: list[str], t_max_s: float, hold_s: float,
+                      variant: str, progress=None) -> tuple[dict, dict]:
+    """Closed-loop solve statistics per backend; also returns the fast loop's states per scenario."""
+    from mmpc.model.scenarios import load_scenarios
+    from mmpc.nmpc.closed_loop import run_scenario
+
+    table = load_scenarios(variant=variant)
+    nmpcs, builds = {}, {}
+    for b in backends:
+        nmpcs[b], builds[b] = _build(robot, b)
+    per = {b: {"times": [], "cpu": [], "iterations": [], "failures": 0, "fallbacks": {"none": 0, "shifted": 0, "zero": 0},
+               "scenarios": {}} for b in backends}
+    states = {}
+    for s in scenarios:
+        for b in backends:
+            r = run_scenario(table[s], nmpcs[b], t_max_s=t_max_s, hold_s=hold_s, keep_states=(b == backends[0]))
+            if b == backends[0]:
+                states[s] = ((table[s].p_ref, table[s].R_ref), r.states)
+            d = per[b]
+            d["times"].extend(r.solve_time_s.tolist())
+            d["cpu"].extend(r.solve_cpu_time_s.tolist())
+            d["iterations"].extend(r.iterations.tolist())
+            d["failures"] += r.failures
+            for k, v in r.summary()["fallbacks"].items():
+                d["fallbacks"][k] += v
+            d["scenarios"][s] = {"converged": r.converged, "settled_at_s": r.settled_at_s,
+                                 "final_position_error_m": float(r.position_error_m[-1]),
+                                 "final_orientation_error": float(r.orientation_error[-1]),
+                                 "max_box_violation_m": r.max_box_violation_m,
+                                 "max_joint_violation_rad": r.max_joint_violation_rad,
+                                 "min_manipulability": float(np.min(r.manipulability[1:])),
+                                 "solves": int(r.solve_time_s.size), "wall_s": r.wall_time_s}
+            if progress:
+                progress(f"scenario {s} {b}: settled {r.settled_at_s} s, median {np.median(r.solve_time_s) * 1e3:.2f} ms")
+    out = {}
+    for b in backends:
+        d = per[b]
+        it = np.asarray(d["iterations"], float)
+        out[b] = {**_stats_ms(d["times"]), "cpu": _stats_ms(d["cpu"]), "iterations_mean": float(it.mean()) if it.size else None,
+                  "iterations_max": int(it.max()) if it.size else None, "failures": d["failures"],
+                  "fallbacks": d["fallbacks"], "scenarios": d["scenarios"], **builds[b]}
+    return out, states
+
+
+def bench_horizons(robot, states: dict, horizons: list[int], backends: list[str], progress=None) -> dict:
+    """Per backend and N: solve-time statistics over the same replayed states (warm started, no budget)."""
+    out: dict = {b: {} for b in backends}
+    for N in horizons:
+        for b in backends:
+            nmpc, build = _build(robot, b, horizon=N, time_budget_s=None, rti_iteration_budget_s=None)
+            times, cpu, iters, fails = [], [], [], 0
+            for ref, seq in states.values():
+                nmpc.reset()
+                for m in seq:
+                    r = nmpc.solve(m, ref)
+                    times.append(r.solve_time_s)
+                    cpu.append(r.solve_cpu_time_s)
+                    iters.append(r.iterations)
+                    fails += int(r.status != 0)
+            out[b][N] = {**_stats_ms(times), "cpu": _stats_ms(cpu), "iterations_mean": float(np.mean(iters)) if iters else None,
+                         "failures": fails, **build}
+            if progress:
+                progress(f"horizon N={N} {b}: median {np.median(times) * 1e3:.2f} ms")
+    return out
+
+
+def _table(report: dict) -> str:
+    lines = []
+    cl = report["closed_loop"]
+    backends = list(cl)
+    lines.append(f"OCP benchmark: {report['machine']}; scenarios {report['scenarios']}, N = 5, tau = 0.15 s")
+    lines.append(f"load average at start / end: {report['load_start']} / {report.get('load_end')} "
+                 "(wall times include other processes' load; CPU times do not)")
+    lines.append("")
+    lines.append("closed loop, all solves (ms)  " + "".join(f"{b:>14}" for b in backends))
+    for key, label in (("n", "solves"), ("median_ms", "median"), ("p99_ms", "p99"), ("max_ms", "max"),
+                       ("std_ms", "std"), ("iterations_mean", "iterations (mean)"), ("iterations_max", "iterations (max)"),
+                       ("failures", "failures"), ("build_s", "build s"), ("compile_s", "compile s")):
+        vals = []
+        for b in backends:
+            v = cl[b].get(key)
+            vals.append(f"{v:>14.3f}" if isinstance(v, float) else f"{v!s:>14}")
+        lines.append(f"  {label:<28}" + "".join(vals))
+    for key, label in (("median_ms", "CPU median"), ("p99_ms", "CPU p99"), ("max_ms", "CPU max")):
+        lines.append(f"  {label:<28}" + "".join(f"{cl[b]['cpu'].get(key, float('nan')):>14.3f}" for b in backends))
+    if "ratio" in report:
+        r = report["ratio"]
+        lines.append(f"  {'median fast/ipopt':<28}{r['fast_over_ipopt_median']:>14.4f}   (ipopt/fast = {r['speedup_median']:.1f}x)")
+    lines.append("")
+    lines.append("settling time (s) per scenario " + "".join(f"{b:>14}" for b in backends))
+    for s in report["scenarios"]:
+        vals = []
+        for b in backends:
+            sc = cl[b]["scenarios"].get(s)
+            settled = sc["settled_at_s"] if sc else None
+            vals.append(f"{settled:>14.2f}" if settled is not None else f"{'not conv.':>14}")
+        lines.append(f"  scenario {s:<20}" + "".join(vals))
+    if "horizons" in report:
+        hz = report["horizons"]
+        lines.append("")
+        lines.append("horizon scaling, same states (ms: median / max; iterations)")
+        for b, per_n in hz.items():
+            for N, d in per_n.items():
+                lines.append(f"  {b:<6} N = {N:<4} {d.get('median_ms', float('nan')):>9.3f} / {d.get('max_ms', float('nan')):>9.3f}"
+                             f"   (CPU {d['cpu'].get('median_ms', float('nan')):.3f} / {d['cpu'].get('max_ms', float('nan')):.3f})"
+                             f"   it {d.get('iterations_mean', float('nan')):.2f}   failures {d.get('failures')}"
+                             f"   build {d.get('build_s', 0):.1f} s")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mmpc.model.robot import RobotModel
+
+    from mmpc.errors import ConfigError
+    from mmpc.model.scenarios import load_scenarios
+
+    robot = RobotModel.load(args.variant)
+    known = sorted(load_scenarios(variant=args.variant))
+    unknown = sorted((set(args.scenarios) | set(args.scaling_scenarios)) - set(known))
+    if unknown:
+        raise ConfigError(f"--scenarios / --scaling-scenarios: unknown scenario(s) {unknown} (expected some of {known})")
+    load0 = _load()
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print("  ..", m, flush=True))
+    t0 = time.perf_counter()
+    cl, states = bench_closed_loop(robot, args.scenarios, args.backends, args.t_max_s, args.hold_s, args.variant, say)
+    report = {"machine": _machine(), "load_start": load0,
+              "command": "mmpc bench " + " ".join(sys.argv[2:]), "scenarios": args.scenarios, "closed_loop": cl}
+    if "rti" in cl and "ipopt" in cl:
+        ratio = cl["rti"]["median_ms"] / cl["ipopt"]["median_ms"]
+        report["ratio"] = {"fast_over_ipopt_median": ratio, "speedup_median": 1.0 / ratio}
+    if not args.no_scaling:
+        sel = {s: (states[s][0], states[s][1][: args.scaling_steps]) for s in args.scaling_scenarios if s in states}
+        report["horizons"] = bench_horizons(robot, sel, args.horizons, args.backends, say)
+    report["wall_s"] = time.perf_counter() - t0
+    report["load_end"] = _load()
+    if args.json:
+        print(json.dumps(report, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+    else:
+        print(_table(report))
+    return 0
