@@ -1,0 +1,205 @@
+"""The planner node: the thin shell around :class:`mmpc.planner.core.PlannerCore` (the NMPC in the loop).
+
+    mmpc node planner [--timing lockstep] [--set scenario=3] [--set nmpc.backend=ipopt]
+
+Declared in one place (``setup``):
+
+- subscribes ``robot_state`` (the estimator's snapshots; the newest waiting one is handled)
+  and ``reference`` (latched: a goal published before the planner started still arrives);
+- publishes, for each control period acted on: ``cmd`` (first: it is on the control path),
+  ``solver_stats`` (same header stamp and state stamp), ``predicted_path`` (odom);
+  ``events``: ``converged <detail>`` once per goal (the launcher's stop condition),
+  ``goal <pose>`` / ``goal_rejected <reason>`` when a reference arrives; ``diagnostics``
+  statuses ``<instance>: goal``, ``: state``, ``: solver``;
+- a timer every tau on the node's clock that reports when no command went out for longer than
+  ``max_state_age_s`` and why (no state, a stale state);
+- parameters: :class:`mmpc.planner.params.PlannerParams`.
+
+When it acts (the same rule in both timings, on the stamps of the snapshots): on the first
+snapshot whose stamp is at or after the next control instant (instants every tau from the
+first snapshot acted on), at once when it arrives, if it is fresh (``now - stamp <=
+max_state_age_s``; ``now`` = the wall clock in realtime, the latest ``clock`` sample in
+lockstep). In lockstep the plant publishes a joint state at each instant k tau and waits for
+the command answering it; in realtime the snapshots come at the joint-state rate and the
+planner answers one per period, as soon as it arrives (so the state-to-command latency is
+the solve plus transport, not a timer's phase).
+
+The solver is built in ``setup``, before the node's liveliness token appears and before any
+state is received (the time is logged).
+"""
+from __future__ import annotations
+
+import collections
+import time
+
+import numpy as np
+
+from mmpc.planner import messages
+from mmpc.planner.core import PlannerCore, PlannerStep, Skipped, goal_from_params
+from mmpc.planner.params import PlannerParams
+from mmpc.runtime import diagnostics as diag
+from mmpc.runtime.inputs import Received
+from mmpc.runtime.node import Node
+
+__all__ = ["PlannerNode"]
+
+_LATENCY_WINDOW = 2000  # periods kept for the latency figures in diagnostics
+
+
+class PlannerNode(Node):
+    """The NMPC on the wire."""
+
+    kind = "planner"
+    Params = PlannerParams
+
+    # ------------------------------------------------------------------ declarations
+    def setup(self) -> None:
+        p: PlannerParams = self.params
+        self._shown: dict[str, tuple[int, str]] = {}  # status -> (level, message) last reported
+        t0 = time.perf_counter()
+        self.core = PlannerCore(p, first_goal=goal_from_params(p, self.ctx.scenario),
+                                refuse_future=self.ctx.timing == "realtime")
+        self.log(f"{self.name}: solver ({p.nmpc.backend}, N={p.nmpc.horizon}, tau={p.tau_s} s) built in "
+                 f"{self.core.build_time_s:.2f} s (setup {time.perf_counter() - t0:.2f} s); {self.ctx.timing}; "
+                 f"goal {self.core.goal.describe()}")
+        self.tau_ns = self.core.tau_ns
+        self.out_cmd = self.publish("cmd")
+        self.out_stats = self.publish("solver_stats")
+        self.out_path = self.publish("predicted_path")
+        self.reference_in = self.subscribe("reference", depth=16, on_message=self.on_reference)
+        self.state_in = self.subscribe("robot_state", depth=64, on_message=self.on_state)
+        self.every(p.tau_s, self.on_tick)
+        self._last_state_stamp_ns: int | None = None   # newest snapshot received
+        self._last_command_state_ns: int | None = None  # state stamp of the last command sent
+        self._solve_times_s: collections.deque[float] = collections.deque(maxlen=_LATENCY_WINDOW)
+        # per period, us: state publication -> taken by this loop (wire + wait); taken -> cmd put, minus the solve
+        self._wire_in_us: collections.deque[float] = collections.deque(maxlen=_LATENCY_WINDOW)
+        self._handling_us: collections.deque[float] = collections.deque(maxlen=_LATENCY_WINDOW)
+        self._last_step: PlannerStep | None = None
+        self._state_figures: dict = {}   # refreshed by on_figures (the statuses hold these dicts)
+        self._solver_figures: dict = {"build_time_s": f"{self.core.build_time_s:.3f}", "backend": p.nmpc.backend}
+        self.every(self.ctx.diagnostics_period_s, self.on_figures, wall=True)
+        self.report("goal", diag.OK, f"goal {self.core.goal.describe()}")
+        self.report("state", diag.OK, "waiting for the first robot_state", self._state_figures)
+        self.report("solver", diag.OK, f"built in {self.core.build_time_s:.2f} s, no solve yet", self._solver_figures)
+
+    # ------------------------------------------------------------------ inputs
+    def on_reference(self, rx: Received) -> None:
+        verdict = self.core.set_reference(**messages.reference_fields(rx.msg))
+        if verdict.accepted:
+            self.log(f"{self.name}: new goal {verdict.reason}")
+            self.emit_event("goal", verdict.reason)
+            self._report_now("goal", diag.OK, f"goal {verdict.reason}")
+        else:
+            self.log(f"{self.name}: {verdict.reason}")
+            self.emit_event("goal_rejected", verdict.reason)
+            self._report_now("goal", diag.WARN, verdict.reason)
+
+    def on_state(self, rx: Received) -> None:
+        rx = self.state_in.latest() or rx  # act on the newest snapshot waiting
+        snapshot = messages.snapshot_from_msg(rx.msg)
+        self._last_state_stamp_ns = snapshot.stamp_ns
+        out = self.core.step(snapshot, self.now_ns())
+        if isinstance(out, Skipped):
+            if out.kind != "not_due":
+                self._report_now("state", diag.WARN, out.reason, self._state_values(snapshot.stamp_ns))
+            return
+        self._publish_step(out, rx)
+
+    # ------------------------------------------------------------------ outputs
+    def _publish_step(self, step: PlannerStep, rx: Received) -> None:
+        now = self.now_ns()
+        stamp_ns = max(step.state_stamp_ns, now if now is not None else step.state_stamp_ns)
+        self.out_cmd.put(messages.command_msg(step, stamp_ns))
+        t_put_ns = time.time_ns()
+        self._wire_in_us.append((rx.receive_ns - rx.source_timestamp_ns) * 1e-3)
+        self._handling_us.append((t_put_ns - rx.receive_ns) * 1e-3 - step.solve_time_s * 1e6)
+        self._last_command_state_ns = step.state_stamp_ns
+        self._solve_times_s.append(step.solve_time_s)
+        self.out_stats.put(messages.solver_stats_msg(step, stamp_ns))
+        self.out_path.put(messages.path_msg(step, stamp_ns, self.tau_ns))
+        if step.newly_converged:
+            detail = (f"t={step.state_stamp_ns * 1e-9:.3f}s position_error_m={step.position_error_m:.3g} "
+                      f"orientation_error={step.orientation_error:.3g} goal={step.goal_version}")
+            self.emit_event("converged", detail)
+            self.log(f"{self.name}: converged ({detail})")
+        self._report_step(step)
+
+    def _report_step(self, step: PlannerStep) -> None:
+        """The statuses after a step: only the level and message here; the figures at the diagnostics period."""
+        self._last_step = step
+        self.report("state", diag.OK, "acting on robot_state every period", self._state_figures)
+        if step.guard:
+            self._report_now("solver", diag.ERROR, step.guard, self._solver_figures)
+        elif step.fallback != "none" or step.deadline_miss:
+            why = (f"overran its budget ({step.solve_time_s * 1e3:.1f} ms > {self.core.time_budget_s * 1e3:.1f} ms)"
+                   if step.deadline_miss else f"failed ({step.status_text or step.status})")
+            self.report("solver", diag.WARN, f"solve at t={step.state_stamp_ns * 1e-9:.3f} s {why}: "
+                                             f"sent the {step.fallback} fallback", self._solver_figures)
+        else:
+            self.report("solver", diag.OK, f"solving ({step.backend})", self._solver_figures)
+
+    def on_figures(self, _now_ns: int) -> None:
+        """Refresh the figures the statuses carry (wall timer, at the diagnostics period)."""
+        self._state_figures.clear()
+        self._state_figures.update(self._state_values(self._last_state_stamp_ns))
+        step = self._last_step
+        if step is not None:
+            self._solver_figures.update(self._step_figures(step))
+        for what, figures in (("state", self._state_figures), ("solver", self._solver_figures)):
+            level, message = self._shown[what]
+            self.report(what, level, message, figures)
+
+    def _step_figures(self, step: PlannerStep) -> dict[str, str]:
+        return {
+            "backend": step.backend, "last_status": f"{step.status} {step.status_text}".strip(),
+            "last_solve_time_ms": f"{step.solve_time_s * 1e3:.2f}",
+            "max_solve_time_ms": f"{max(self._solve_times_s) * 1e3:.2f}",
+            "time_budget_ms": f"{self.core.time_budget_s * 1e3:.1f}",
+            "position_error_m": f"{step.position_error_m:.4g}", "orientation_error": f"{step.orientation_error:.4g}",
+            "converged": str(step.converged), **{k: str(v) for k, v in self.core.counters().items()},
+            **_percentiles("solve_time_us", (t * 1e6 for t in self._solve_times_s)),
+            **_percentiles("state_wire_in_us", self._wire_in_us),
+            **_percentiles("state_to_command_minus_solve_us", self._handling_us)}
+
+    # ------------------------------------------------------------------ liveness
+    def on_tick(self, now_ns: int) -> None:
+        """Say why no command went out when none did for longer than the state age limit."""
+        limit = self.core.max_age_ns
+        last = self._last_command_state_ns
+        if last is not None and now_ns - last <= limit:
+            return
+        if self._last_state_stamp_ns is None:
+            reason = "no robot_state received yet: no command sent"
+        elif now_ns - self._last_state_stamp_ns > limit:
+            reason = (f"latest robot_state is {(now_ns - self._last_state_stamp_ns) * 1e-9:.3f} s old "
+                      f"(> max_state_age_s {limit * 1e-9:.3f} s): no command sent")
+        else:
+            return  # fresh states arrive and are being acted on (or skipped for a reason already reported)
+        level = diag.OK if self._last_state_stamp_ns is None and last is None else diag.WARN
+        self.report("state", level, reason, self._state_values(self._last_state_stamp_ns))
+
+    def _state_values(self, stamp_ns: int | None) -> dict:
+        now = self.now_ns()
+        values = {k: str(v) for k, v in self.core.counters().items() if k.startswith("skipped.")}
+        if stamp_ns is not None and now is not None:
+            values["state_age_s"] = f"{(now - stamp_ns) * 1e-9:.4f}"
+        values["max_state_age_s"] = f"{self.core.max_age_ns * 1e-9:.3f}"
+        return values
+
+    def report(self, what: str, level: int, message: str, values: dict | None = None) -> None:
+        self._shown[what] = (level, message)
+        super().report(what, level, message, values)
+
+    def _report_now(self, what: str, level: int, message: str, values: dict | None = None) -> None:
+        """``report`` and publish at once even when the level did not change (each rejection is news)."""
+        self.report(what, level, message, values)
+        self._status_changed = True
+
+
+def _percentiles(name: str, values) -> dict[str, str]:
+    """``{name_p50: .., name_p99: ..}`` of the recent values (the node's own latency figures)."""
+    if not values:
+        return {}
+    a = np.fromiter(values, float)
+    return {f"{name}_p50": f"{np.percentile(a, 50):.0f}", f"{name}_p99": f"{np.percentile(a, 99):.0f}"}

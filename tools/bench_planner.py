@@ -1,0 +1,194 @@
+"""``mmpc bench --planner``: the planner's state-to-command latency over zenoh, in realtime mode.
+
+The planner runs as a real process (``mmpc node planner``, realtime timing) behind ``mmpc
+router``; this process stands in for the estimator and the plant. Each control period it
+publishes a ``robot_state`` snapshot stamped with the wall clock, waits for the ``cmd``
+answering it (matched by ``state_stamp``), integrates the exact kinematics under that command
+for tau (eq. 1 and q + tau qdot, forward kinematics from the URDF) and publishes the next
+snapshot at the next period: a closed loop of one Table 1 scenario, so the solves are those
+of a real run.
+
+Per period it records the latency from the snapshot's publication (the attachment's source
+timestamp) to the command's arrival here, and the solve time the planner reports on
+``solver_stats`` for the same state. The figure of interest is their difference, the
+planner's and the wire's overhead: median and p99 (target: within 0.5 ms of the solve).
+
+Speed is measured here and reported, never asserted in tests.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_arguments", "run", "bench_latency"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--periods", type=int, default=200, help="control periods to measure (default 200 = 30 s)")
+    parser.add_argument("--scenario", type=int, default=1, help="Table 1 scenario to run (default 1)")
+    parser.add_argument("--backend", default=None, help="NMPC backend (default: the NmpcConfig default)")
+    parser.add_argument("--poll-s", type=float, default=None,
+                        help="the planner's idle sleep between polls, s (default: the runtime's, 0.0005)")
+    parser.add_argument("--timing", choices=["realtime", "lockstep"], default="realtime",
+                        help="realtime (default): one snapshot a period, paced by the wall clock; lockstep: back to "
+                             "back on simulated time (the planner never idles: the warm path)")
+    parser.add_argument("--warmup", type=int, default=5, help="first periods not counted (default 5)")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def _integrate(robot, base_pose, q, u, qdot, tau_s: float, substeps: int = 30):
+    """The held command's true motion over tau: eq. (1) integrated finely, q + tau qdot (clipped to limits)."""
+    x, y, yaw = (float(v) for v in base_pose)
+    h = tau_s / substeps
+    for _ in range(substeps):
+        c, s = math.cos(yaw + 0.5 * h * u[2]), math.sin(yaw + 0.5 * h * u[2])
+        x, y, yaw = x + h * (c * u[0] - s * u[1]), y + h * (s * u[0] + c * u[1]), yaw + h * u[2]
+    q = np.clip(np.asarray(q, float) + tau_s * np.asarray(qdot, float), robot.q_lower, robot.q_upper)
+    return np.array([x, y, yaw]), q
+
+
+def _state_msg(robot, stamp_ns: int, base_pose, q):
+    from mmpc.model.pose import vec9
+    from mmpc.msgs import codec
+
+    p, R = robot.fk_world_ee(base_pose, q)
+    return codec.new("mmpc_msgs/msg/RobotState", header=codec.header(stamp_ns, "odom"),
+                     base_pose=np.asarray(base_pose, float), base_covariance=np.zeros(9), q=np.asarray(q, float),
+                     qdot=np.zeros(7), p_world_ee=p, theta_world_ee=vec9(R))
+
+
+def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = None, poll_s: float | None = None,
+                  warmup: int = 5, timing: str = "realtime") -> dict:
+    """Run the closed loop against the planner process; figures in ms (see the module docstring).
+
+    ``timing="lockstep"``: the same loop back to back (this process publishes ``clock`` and the
+    snapshot at k tau of simulated time and the next one as soon as the command is in): the
+    planner never idles, which shows the warm path without the wake-up after a period's sleep.
+    """
+    from mmpc.model.robot import cached_robot
+    from mmpc.model.scenarios import load_scenarios
+    from mmpc.msgs import codec
+    from mmpc.nmpc.config import NmpcConfig
+    from mmpc.runtime.testing import RouterProcess, TestSession, start_node_process
+
+    robot = cached_robot("paper")
+    s = load_scenarios()[scenario]
+    tau_s = NmpcConfig().tau_s
+    params: dict = {"scenario": scenario}
+    if backend:
+        params["nmpc"] = {"backend": backend}
+    extra = ["--poll-s", str(poll_s)] if poll_s is not None else []
+    logs = Path(tempfile.mkdtemp(prefix="mmpc-bench-planner-"))
+    router = RouterProcess.start(log_path=logs / "router.log")
+    rows = []
+    t_ready = time.perf_counter()
+    try:
+        with TestSession(router.endpoint, "benchplanner") as sess:
+            cmd_in, stats_in = sess.subscribe("cmd"), sess.subscribe("solver_stats")
+            diag_in = sess.subscribe("diagnostics")
+            planner = start_node_process("planner", endpoint=router.endpoint, robot=sess.robot, params=params,
+                                         timing=timing, extra_args=extra, log_path=logs / "planner.log")
+            try:
+                planner.wait_ready(sess, 900.0)
+                ready_s = time.perf_counter() - t_ready
+                base, q = np.asarray(s.initial_base_pose, float), np.asarray(s.initial_q, float)
+                next_t = time.monotonic()
+                solve_by_stamp: dict[int, tuple[float, int]] = {}
+                lockstep = timing == "lockstep"
+                for k in range(periods + warmup):
+                    next_t += tau_s
+                    if lockstep:
+                        stamp = (k + 1) * round(tau_s * 1e9)
+                        sess.publish("clock", codec.new("rosgraph_msgs/msg/Clock", clock=codec.ns_to_time(stamp)))
+                    else:
+                        stamp = time.time_ns()
+                    att = sess.publish("robot_state", _state_msg(robot, stamp, base, q))
+                    give_up = time.monotonic() + 10.0
+                    while True:  # poll finely: the bench's own wait must not dominate what it measures
+                        rx = cmd_in.try_recv()
+                        if rx is not None and codec.time_to_ns(rx.msg.state_stamp) == stamp:
+                            break
+                        if time.monotonic() > give_up:
+                            raise RuntimeError(f"no command for the state at period {k}:\n{planner.output()[-3000:]}")
+                        time.sleep(2e-5)
+                    latency_ms = (rx.receive_ns - att.source_timestamp_ns) * 1e-6
+                    wire_out_ms = (rx.receive_ns - rx.source_timestamp_ns) * 1e-6  # the planner's put -> here
+                    base, q = _integrate(robot, base, q, rx.msg.base_twist, rx.msg.joint_velocities, tau_s)
+                    while not lockstep and time.monotonic() < next_t:  # collect the stats meanwhile
+                        for st in stats_in.drain():
+                            solve_by_stamp[codec.time_to_ns(st.msg.state_stamp)] = (st.msg.solve_time_s * 1e3,
+                                                                                     int(st.msg.fallback))
+                        time.sleep(1e-3)
+                    if k >= warmup:
+                        rows.append((stamp, latency_ms, wire_out_ms))
+                for st in stats_in.drain():
+                    solve_by_stamp[codec.time_to_ns(st.msg.state_stamp)] = (st.msg.solve_time_s * 1e3, int(st.msg.fallback))
+                node_figures = _planner_latency_figures(diag_in)
+            finally:
+                planner.stop()
+    finally:
+        router.stop()
+    matched = [(lat, *solve_by_stamp[stamp], out) for stamp, lat, out in rows if stamp in solve_by_stamp]
+    lat = np.array([m[0] for m in matched])
+    solve = np.array([m[1] for m in matched])
+    wire_out = np.array([m[3] for m in matched])
+    over = lat - solve
+
+    def fig(a):
+        return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
+
+    return {"periods": len(matched), "timing": timing, "scenario": scenario, "backend": backend or NmpcConfig().backend,
+            "planner_poll_s": poll_s if poll_s is not None else 0.0005, "ready_s": ready_s,
+            "fallbacks": int(sum(1 for m in matched if m[2] != 0)),
+            "latency_ms": fig(lat), "solve_ms": fig(solve), "overhead_ms": fig(over), "wire_out_ms": fig(wire_out),
+            "planner_reports_us": node_figures}
+
+
+def _planner_latency_figures(diag_in) -> dict[str, float]:
+    """The planner's own latency figures from its latest ``planner: solver`` diagnostics status."""
+    from mmpc.runtime.testing import diagnostics_values
+
+    time.sleep(1.2)  # one more diagnostics period
+    out: dict[str, float] = {}
+    for rx in diag_in.drain():
+        for st in rx.msg.status:
+            if st.name.endswith(": solver"):
+                v = diagnostics_values(st)
+                out = {k: float(v[k]) for k in v if k.startswith(("state_wire_in_us", "state_to_command_minus_solve_us"))}
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    out = bench_latency(args.periods, args.scenario, args.backend, args.poll_s, args.warmup, args.timing)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"planner state-to-command latency over zenoh, {out['timing']}, scenario {out['scenario']}, backend {out['backend']}, "
+          f"{out['periods']} periods (planner poll {out['planner_poll_s'] * 1e3:.2f} ms; ready after {out['ready_s']:.1f} s)")
+    print(f"  {'ms':28s} {'median':>8s} {'p99':>8s} {'max':>8s}")
+    for name, key in (("state -> command latency", "latency_ms"), ("solve time (solver_stats)", "solve_ms"),
+                      ("latency - solve (overhead)", "overhead_ms"), ("  of which cmd put -> here", "wire_out_ms")):
+        f = out[key]
+        print(f"  {name:28s} {f['median']:8.3f} {f['p99']:8.3f} {f['max']:8.3f}")
+    r = out["planner_reports_us"]
+    if r:
+        print(f"  the planner's own figures (us, p50 / p99): state publication -> taken by its loop "
+              f"{r.get('state_wire_in_us_p50', 0):.0f} / {r.get('state_wire_in_us_p99', 0):.0f}; "
+              f"taken -> command put, minus the solve {r.get('state_to_command_minus_solve_us_p50', 0):.0f} / "
+              f"{r.get('state_to_command_minus_solve_us_p99', 0):.0f}")
+    print(f"  fallbacks: {out['fallbacks']};  target: overhead within 0.5 ms of the solve -> "
+          f"median {'met' if out['overhead_ms']['median'] <= 0.5 else 'NOT met'}, "
+          f"p99 {'met' if out['overhead_ms']['p99'] <= 0.5 else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(p)
+    raise SystemExit(run(p.parse_args()))
