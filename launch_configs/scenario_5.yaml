@@ -1,0 +1,8 @@
+# The paper's Table 1, scenario 5: end effector from [-2, 0, 1.42, 0, 0, 0] to [0, 0, 0.5, 0, 0, pi/2]
+# ([x_m, y_m, z_m, a, b, c], R = Rz(a) Ry(b) Rx(c)). The initial configuration (base pose and q)
+# and the reference come from launch_configs/scenarios/table1.yaml by the scenario id.
+#   mmpc launch launch_configs/scenario_5.yaml          # the whole stack, until converged or 180 s
+#   mmpc scenarios --only 5                             # the same, then the summary table and figures
+include: common.yaml
+description: "Table 1 scenario 5: [-2, 0, 1.42, 0, 0, 0] -> [0, 0, 0.5, 0, 0, pi/2]"
+scenario: 5

@@ -1,0 +1,37 @@
+"""A real-time run of scenario 1 through the whole stack: every solve within tau, converged (slow).
+
+The plant paces physics to the wall clock and the planner answers each state as it comes, so
+here (unlike lockstep) the solver's latency acts on the robot. Deadline misses are the
+planner's own count (solve time above its budget, tau = 0.15 s), as recorded in solver_stats.
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+from mcap.reader import make_reader
+
+from helpers_e2e import final_errors, log_tail, read_log
+from mmpc.model.scenarios import load_scenarios
+from mmpc.paths import LAUNCH_DIR
+from mmpc.tools.scenarios import RunRequest, run_scenarios
+
+pytestmark = pytest.mark.slow
+
+
+def test_realtime_run_meets_every_deadline_and_converges(tmp_path):
+    (r,) = run_scenarios([RunRequest("realtime", LAUNCH_DIR / "realtime.yaml")], tmp_path, figures=False,
+                         progress=sys.stdout)
+    assert r.timing == "realtime" and r.exit_code == 0, log_tail(r.log)
+    assert r.stop.startswith("converged"), log_tail(r.log)
+    with open(r.mcap, "rb") as f:
+        run_meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "mmpc.run")
+    assert run_meta["timing"] == "realtime" and json.loads(run_meta["scenario_json"])["id"] == 1
+
+    log = read_log(r.mcap)
+    stats = [m for _, m in log["/solver_stats"]]
+    assert stats and max(m.deadline_misses for m in stats) == 0
+    assert r.summary["deadline_misses"] == 0 and r.summary["fallbacks"] == 0
+    e_p, e_theta = final_errors(log, load_scenarios()[1].reference_pose_zyx)
+    assert e_p < 1e-3 and e_theta < 1e-5 and r.summary["converged"]

@@ -1,0 +1,80 @@
+"""The paper's eight scenarios through the whole multiprocess stack, in lockstep (slow).
+
+One module fixture runs ``mmpc scenarios``' engine over launch_configs/scenario_1..8.yaml
+(router, logger, planner, estimator, plant: each its own process), then every scenario is
+checked on its own log, read with rosbags (not the project's report module) as well as
+through the runner's table.
+"""
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from helpers_e2e import (EXPECTED_TOPICS, final_errors, log_tail, plant_violation_episodes, read_log, stamp_ns,
+                         time_ns)
+from mmpc.model.scenarios import load_scenarios
+from mmpc.tools.scenarios import SCENARIO_IDS, requests_for, run_scenarios
+
+pytestmark = pytest.mark.slow
+
+TIME_LIMIT_S = 180.0  # simulated
+POS_TOL_M, ORI_TOL = 1e-3, 1e-5  # the paper's thresholds, judged at the plant (ground truth)
+
+
+@pytest.fixture(scope="module")
+def eight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scenarios")
+    results = run_scenarios(requests_for(), out, mode="lockstep", time_limit_s=TIME_LIMIT_S,
+                            pos_tol_m=POS_TOL_M, ori_tol=ORI_TOL, progress=sys.stdout)
+    return out, {r.name: r for r in results}
+
+
+@pytest.mark.parametrize("scenario_id", SCENARIO_IDS)
+def test_scenario_converges(eight, scenario_id):
+    _, results = eight
+    r = results[f"scenario_{scenario_id}"]
+    why = f"{r.name}: {r.stop}; launcher output:\n{log_tail(r.log)}"
+    assert r.exit_code == 0, why
+    assert r.stop.startswith("converged"), why  # the run ended on the planner's event, not the time limit
+
+    # the log, read independently: every topic of the stack, each with its type, each decodable
+    log = read_log(r.mcap)
+    assert {t: log["__types__"].get(t) for t in EXPECTED_TOPICS} == EXPECTED_TOPICS
+    assert all(log[t] for t in EXPECTED_TOPICS), [t for t in EXPECTED_TOPICS if not log[t]]
+    (description,) = log["/robot_description"]
+    assert "<robot" in description[1].data
+
+    # converged within the time limit: the plant's true end-effector pose against Table 1's reference
+    reference = load_scenarios()[scenario_id].reference_pose_zyx
+    e_p, e_theta = final_errors(log, reference)
+    assert e_p < POS_TOL_M and e_theta < ORI_TOL, f"{r.name}: final |e_p| {e_p:.2e} m, E^theta {e_theta:.2e}"
+    t_end_s = (stamp_ns(log["/ground_truth/ee_pose"][-1][1].header)) * 1e-9
+    assert t_end_s <= TIME_LIMIT_S
+
+    # no constraint violated at the plant (its monitor checks every physics step on the true state)
+    episodes = plant_violation_episodes(log)
+    assert episodes and all(v == 0 for v in episodes.values()), f"{r.name}: {episodes}"
+
+    # lockstep: one state, one command, each command answering a joint state by its stamp
+    js_stamps = [stamp_ns(m.header) for _, m in log["/joint_states"]]
+    cmd_state_stamps = [time_ns(m.state_stamp) for _, m in log["/cmd"]]
+    assert cmd_state_stamps == js_stamps[:len(cmd_state_stamps)] and len(js_stamps) - len(cmd_state_stamps) <= 1
+
+    # the runner's table says the same (it reads the file through the report module)
+    s = r.summary
+    assert s["converged"] and s["settling_time_s"] <= t_end_s
+    assert s["final_position_error_m"] == pytest.approx(e_p, abs=1e-12)
+    assert s["final_orientation_error"] == pytest.approx(e_theta, abs=1e-12)
+    assert s["constraint_violations"] == 0 and s["solves"] == len(log["/solver_stats"])
+
+
+def test_the_table_and_the_figures_are_written(eight):
+    out, results = eight
+    for name in ("ee_path.png", "position_error.png", "orientation_error.png", "solve_time.png",
+                 "summary.md", "summary.json", "scenarios.md", "scenarios.json"):
+        assert (out / name).stat().st_size > 0, name
+    table = (out / "scenarios.md").read_text()
+    for r in results.values():
+        assert f"| {r.name} " in table
+    assert "| paper (Sec. 4)" in table and "| 61 " in table and "| 130 " in table and "| 23.9 " in table

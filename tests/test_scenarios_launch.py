@@ -1,0 +1,109 @@
+"""The shipped launch files: each validates, says what the issue asks of it, and is run by some test."""
+from __future__ import annotations
+
+import importlib
+import math
+import subprocess
+
+import pytest
+
+from mmpc.errors import ConfigError
+from mmpc.model.scenarios import load_scenarios
+from mmpc.paths import LAUNCH_DIR
+from mmpc.runtime.launch_file import load_launch_file
+from mmpc.runtime.processes import mmpc_command
+from mmpc.tools.scenarios import SCENARIO_IDS, check_shared_settings, scenario_file
+
+SHIPPED = sorted(LAUNCH_DIR.glob("*.yaml"))
+STACK = {"logger", "planner", "estimator", "plant"}
+
+# every shipped launch file -> the test (module:function) that runs it through the whole stack
+EXERCISED_BY = {
+    **{f"scenario_{i}.yaml": "test_e2e_scenarios:test_scenario_converges" for i in SCENARIO_IDS},
+    "default.yaml": "test_e2e_determinism:test_lockstep_runs_repeat_their_command_stream",
+    "realtime.yaml": "test_e2e_realtime:test_realtime_run_meets_every_deadline_and_converges",
+    "common.yaml": "test_e2e_scenarios:test_scenario_converges",  # included by every scenario file
+}
+
+
+def test_the_shipped_files_are_the_expected_ones():
+    names = {p.name for p in SHIPPED}
+    assert {f"scenario_{i}.yaml" for i in SCENARIO_IDS} | {"common.yaml", "default.yaml"} <= names
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_every_shipped_file_validates_and_is_exercised(path):
+    plan = load_launch_file(path)
+    assert {n.kind for n in plan.nodes} == STACK and plan.spec.router.mode == "start"
+    check_shared_settings(plan)
+    module, _, func = EXERCISED_BY[path.name].partition(":")
+    assert callable(getattr(importlib.import_module(module), func)), f"{path.name}: no test {EXERCISED_BY[path.name]}"
+
+
+@pytest.mark.parametrize("scenario_id", SCENARIO_IDS)
+def test_scenario_files_start_where_table1_says(scenario_id):
+    plan = load_launch_file(scenario_file(scenario_id))
+    table = load_scenarios()[scenario_id]
+    s = plan.scenario
+    assert s["id"] == scenario_id
+    assert s["initial_base_pose"] == list(table.initial_base_pose) and s["initial_q"] == list(table.initial_q)
+    assert s["reference_pose_zyx"] == list(table.reference_pose_zyx)
+    assert plan.spec.timing == "lockstep" and plan.stop_events == ["converged"]
+    assert plan.files == [LAUNCH_DIR / "common.yaml", scenario_file(scenario_id)]  # shared, not copied
+    plant = next(n for n in plan.nodes if n.kind == "plant")
+    assert plant.params["stop_after_s"] == 180.0
+
+
+def test_default_is_scenario_1():
+    default, one = load_launch_file(LAUNCH_DIR / "default.yaml"), load_launch_file(scenario_file(1))
+    assert default.scenario == one.scenario
+    assert [(n.name, n.kind, n.params) for n in default.nodes] == [(n.name, n.kind, n.params) for n in one.nodes]
+    assert (default.spec.timing, default.spec.seed) == (one.spec.timing, one.spec.seed)
+
+
+def test_realtime_file_differs_from_scenario_1_only_in_timing():
+    rt, one = load_launch_file(LAUNCH_DIR / "realtime.yaml"), load_launch_file(scenario_file(1))
+    assert rt.spec.timing == "realtime" and one.spec.timing == "lockstep"
+    assert [(n.name, n.params) for n in rt.nodes] == [(n.name, n.params) for n in one.nodes]
+
+
+def test_the_plant_follows_the_nmpc_settings_written_once_in_common(tmp_path):
+    """Editing the anchored value in common.yaml changes the planner's and the plant's alike."""
+    text = (LAUNCH_DIR / "common.yaml").read_text()
+    for anchor, old, new in (("&tau_s", "0.15", "0.3"), ("&eps_manipulability", "1.0e-6", "2.0e-7")):
+        line = f"{anchor} {old}"
+        assert text.count(line) == 1, f"common.yaml: expected one '{line}'"
+        text = text.replace(line, f"{anchor} {new}")
+    (tmp_path / "common.yaml").write_text(text)
+    (tmp_path / "s.yaml").write_text((scenario_file(4)).read_text())
+    plan = load_launch_file(tmp_path / "s.yaml")
+    params = {n.kind: n.params for n in plan.nodes}
+    assert params["planner"]["nmpc"]["tau_s"] == params["plant"]["tau_s"] == 0.3
+    assert params["planner"]["nmpc"]["eps_manipulability"] == params["plant"]["manipulability_min"] == 2.0e-7
+    box = params["planner"]["nmpc"]["ee_box_upper_m"]
+    assert params["plant"]["ee_box_upper_m"] == box and math.isclose(box[2], 1.43)
+    assert params["plant"]["noise"] == params["estimator"]["noise"] and params["plant"]["noise"]["fix_position_std_m"] == 1e-3
+    check_shared_settings(plan)
+
+
+@pytest.mark.parametrize("override, other", [
+    ("nodes.planner.params.nmpc.tau_s=0.1", "planner"),
+    ("nodes.plant.params.ee_box_lower_m=[-3, -3, 0.3]", "planner"),
+    ("nodes.planner.params.nmpc.eps_manipulability=1e-7", "planner"),
+    ("nodes.estimator.params.noise.fix_position_std_m=0.01", "estimator"),
+])
+def test_a_graph_whose_nodes_disagree_on_a_shared_setting_is_refused(override, other):
+    from mmpc import config
+
+    plan = load_launch_file(scenario_file(2), overrides=config.parse_set([override]))
+    with pytest.raises(ConfigError, match=rf"scenario_2\.yaml: key 'nodes\.plant\.params\.\w+': expected the {other}'s"):
+        check_shared_settings(plan)
+
+
+def test_launch_check_and_graph_from_the_command_line():
+    out = subprocess.run(mmpc_command("launch", str(LAUNCH_DIR / "default.yaml"), "--print-graph"),
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "(includes common.yaml, scenario_1.yaml)" in out.stdout
+    for line in ("timing lockstep, seed 1, scenario 1", "plant      type plant", "/cmd "):
+        assert line in out.stdout
