@@ -121,6 +121,41 @@ def test_ctrl_c_stops_everything_with_code_0(tmp_path):
     assert "[router] mmpc router: stopped" in out
 
 
+def _launch_until(path, line: str) -> tuple[subprocess.Popen, list[str]]:
+    """Start the launcher; return once ``line`` is in its output (and what it printed)."""
+    proc = subprocess.Popen(mmpc_command("launch", str(path)), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    seen = []
+    while not any(line in s for s in seen):
+        out = proc.stdout.readline()
+        assert out, "".join(seen)
+        seen.append(out)
+    return proc, seen
+
+
+def test_a_node_caught_in_its_shutdown_by_the_stop_sigint_ended_cleanly(tmp_path):
+    """The plant ends by itself (stop_after_s) and is finalising when the run is stopped (Ctrl-C
+    right after its `finished` event): it dies from the launcher's own SIGINT, a clean stop."""
+    path = _write(tmp_path, {"nodes": {"sim": {"node": "misbehave", "params": {"exit_after_s": 0.3, "linger_s": 30.0}}}})
+    proc, seen = _launch_until(path, "[sim] lingering")
+    proc.send_signal(signal.SIGINT)
+    rest, _ = proc.communicate(timeout=30)
+    out = "".join(seen) + rest
+    assert proc.returncode == 0, out
+    assert "SIGINT received; sim stopped by SIGINT; exit code 0" in _summary(out)
+    assert "SIGTERM" not in out  # it went at the first signal
+
+
+def test_a_node_dying_from_a_signal_on_its_own_fails_the_run(tmp_path):
+    path = _write(tmp_path, {"nodes": {
+        "victim": {"node": "misbehave", "params": {"exit_after_s": 0.3, "exit_signal": "SIGINT"}},
+        "bystander": {"node": "misbehave"}}})
+    r = _launch(path)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "required node victim killed by SIGINT" in _summary(r.stdout)
+    summary = _summary(r.stdout)
+    assert "; victim killed by SIGINT;" in summary and "; bystander exited with code 0;" in summary
+
+
 def test_an_external_router(tmp_path):
     router = RouterProcess.start(log_path=tmp_path / "router.log")
     try:

@@ -192,6 +192,28 @@ def test_stale_or_future_state_is_not_acted_on():
     assert core.skipped["stale"] == 1
 
 
+def test_a_command_whose_state_aged_during_the_solve_is_not_released():
+    """Frozen mid-solve (SIGSTOP): on waking the answer's state is older than max_state_age_s
+    by the node's clock: dropped and counted; within the limit it is sent."""
+    core, ctrl = make_core()
+    limit_ns = 2 * TAU_NS
+    t = 1_000_000_000
+    step = core.step(snapshot(t), now_ns=t)  # fresh when the solve starts
+    assert isinstance(step, PlannerStep) and len(ctrl.calls) == 1
+    assert core.release_problem(step, now_ns=t + limit_ns) is None      # at the limit: sent
+    late = core.release_problem(step, now_ns=t + 850_000_000)           # woken 0.85 s later
+    assert isinstance(late, Skipped) and late.kind == "stale_after_solve" and late.stamp_ns == t
+    assert "0.850 s" in late.reason and "dropped" in late.reason
+    assert core.counters()["skipped.stale_after_solve"] == 1
+    # lockstep before the first clock sample: no time to judge by, sent
+    assert core.release_problem(step, now_ns=None) is None
+    # a configured limit applies
+    core, _ = make_core(max_state_age_s=0.05)
+    step = core.step(snapshot(0), now_ns=0)
+    assert core.release_problem(step, now_ns=40_000_000) is None
+    assert core.release_problem(step, now_ns=60_000_000).kind == "stale_after_solve"
+
+
 def test_feedback_is_the_measured_pose_projected_onto_so3():
     core, ctrl = make_core()
     s = snapshot(0)

@@ -5,7 +5,9 @@
 1. decides whether to act on it: its stamp must be at or after the next control instant
    (instants every tau, anchored at the first snapshot acted on; snapshots in between are not
    acted on; a snapshot a little early still counts, see :meth:`PlannerCore.due`) and it must
-   be fresh: ``now - stamp <= max_state_age_s`` (default 2 tau);
+   be fresh: ``now - stamp <= max_state_age_s`` (default 2 tau), and it still must be when
+   the command leaves (:meth:`PlannerCore.release_problem`: a solve frozen by SIGSTOP or
+   starved of CPU must not send an answer to a past state);
 2. builds the feedback of Section 3 from the measured pose: p = p_world_ee, and the
    orientation as the paper's 9-vector theta = f(R_world_ee), eq. (3), projected onto SO(3)
    (an estimator's R is a rotation up to rounding; one far from it is refused);
@@ -92,7 +94,7 @@ class Skipped:
     """A snapshot the planner did not act on (no command is sent for it)."""
 
     stamp_ns: int
-    kind: Literal["not_due", "stale", "future", "bad_state"]
+    kind: Literal["not_due", "stale", "future", "bad_state", "stale_after_solve"]
     reason: str  # one line for diagnostics
 
 
@@ -196,7 +198,8 @@ class PlannerCore:
         self.deadline_misses = 0
         self.steps = 0
         self.fallbacks: dict[str, int] = {"none": 0, "shifted": 0, "zero": 0}
-        self.skipped: dict[str, int] = {"not_due": 0, "stale": 0, "future": 0, "bad_state": 0}
+        self.skipped: dict[str, int] = {"not_due": 0, "stale": 0, "future": 0, "bad_state": 0,
+                                        "stale_after_solve": 0}
         self.references_accepted = 0
         self.references_rejected = 0
         self.converged = False
@@ -306,6 +309,19 @@ class PlannerCore:
         self._advance_instant(state.stamp_ns)
         result = self.controller.solve(self._measured(state, R_meas), (self.goal.p_world_ee, self.goal.R_world_ee))
         return self._step_from(state, R_meas, result)
+
+    def release_problem(self, step: PlannerStep, now_ns: int | None) -> Skipped | None:
+        """Just before the command leaves: None to send it, or why not (counted as
+        ``stale_after_solve``): the state it answers grew older than ``max_state_age_s`` during
+        the solve (the process frozen or starved mid-solve), and an answer to a past state
+        must not reach the motors stamped as new. ``now_ns`` None (lockstep, no clock yet): sent.
+        """
+        if now_ns is None or now_ns - step.state_stamp_ns <= self.max_age_ns:
+            return None
+        age_ns = now_ns - step.state_stamp_ns
+        return self._skip(Skipped(step.state_stamp_ns, "stale_after_solve",
+                                  f"state was {age_ns * 1e-9:.3f} s old when its solve ended (> max_state_age_s "
+                                  f"{self.max_age_ns * 1e-9:.3f} s): command dropped"))
 
     def _skip(self, s: Skipped) -> Skipped:
         self.skipped[s.kind] += 1

@@ -13,6 +13,9 @@ Declared in one place (``setup``):
   statuses ``<instance>: goal``, ``: state``, ``: solver``;
 - a timer every tau on the node's clock that reports when no command went out for longer than
   ``max_state_age_s`` and why (no state, a stale state);
+- a command whose state has grown older than ``max_state_age_s`` by the end of its solve (the
+  process frozen or starved mid-solve) is dropped, counted (``skipped.stale_after_solve``)
+  and reported on the ``state`` status;
 - parameters: :class:`mmpc.planner.params.PlannerParams`.
 
 When it acts (the same rule in both timings, on the stamps of the snapshots): on the first
@@ -109,6 +112,11 @@ class PlannerNode(Node):
     # ------------------------------------------------------------------ outputs
     def _publish_step(self, step: PlannerStep, rx: Received) -> None:
         now = self.now_ns()
+        late = self.core.release_problem(step, now)  # the last check before the wire
+        if late is not None:
+            self._report_now("state", diag.WARN, late.reason, self._state_values(step.state_stamp_ns))
+            self._emit_converged(step)  # the measured state did converge: the launcher must hear it
+            return
         stamp_ns = max(step.state_stamp_ns, now if now is not None else step.state_stamp_ns)
         self.out_cmd.put(messages.command_msg(step, stamp_ns))
         t_put_ns = time.time_ns()
@@ -118,12 +126,15 @@ class PlannerNode(Node):
         self._solve_times_s.append(step.solve_time_s)
         self.out_stats.put(messages.solver_stats_msg(step, stamp_ns))
         self.out_path.put(messages.path_msg(step, stamp_ns, self.tau_ns))
+        self._emit_converged(step)
+        self._report_step(step)
+
+    def _emit_converged(self, step: PlannerStep) -> None:
         if step.newly_converged:
             detail = (f"t={step.state_stamp_ns * 1e-9:.3f}s position_error_m={step.position_error_m:.3g} "
                       f"orientation_error={step.orientation_error:.3g} goal={step.goal_version}")
             self.emit_event("converged", detail)
             self.log(f"{self.name}: converged ({detail})")
-        self._report_step(step)
 
     def _report_step(self, step: PlannerStep) -> None:
         """The statuses after a step: only the level and message here; the figures at the diagnostics period."""

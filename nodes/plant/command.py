@@ -20,7 +20,7 @@ __all__ = ["Command", "CommandGate", "REJECT_REASONS"]
 REJECT_REASONS: dict[str, str] = {
     "length": "base_twist must have 3 and joint_velocities 7 entries",
     "not_finite": "a NaN or infinite entry",
-    "stale": "state_stamp not newer than the last applied command's",
+    "stale": "state_stamp not newer than the last applied command's, or older than max_command_age_s",
     "future": "state_stamp later than the plant's current time",
     "too_old": "header stamp older than max_command_age_s",
     "not_awaited": "lockstep: state_stamp is not the control instant being awaited",
@@ -44,7 +44,7 @@ class CommandGate:
 
     n_joints: int
     watchdog_ns: int
-    max_age_ns: int
+    max_age_ns: int               # a command whose state_stamp or header stamp is older is refused
     last_applied: Command | None = None
     last_applied_at_ns: int | None = None   # sim time the held command was accepted
     rejected: Counter = field(default_factory=Counter)
@@ -77,6 +77,11 @@ class CommandGate:
             return "stale"
         if cmd.state_stamp_ns > now_ns:
             return "future"
+        # The state it answers is what makes a command stale, whatever its header says: a planner
+        # frozen mid-solve stamps its answer fresh on waking. (Lockstep: the plant waits at the
+        # awaited instant, so an answer to it is 0 s old however long the solve took.)
+        if now_ns - cmd.state_stamp_ns > self.max_age_ns:
+            return "stale"
         if now_ns - cmd.stamp_ns > self.max_age_ns:
             return "too_old"
         if awaited_state_ns is not None and cmd.state_stamp_ns != awaited_state_ns:

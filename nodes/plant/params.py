@@ -36,7 +36,8 @@ class PlantParams:
     tau_s: float = NmpcConfig.tau_s      # control period of the planner (the NMPC's sampling time)
     mode: str = "realtime"               # "realtime" or "lockstep"; the node takes it from the launch timing
     watchdog_s: float | None = None      # silence before every motor is stopped; None -> 2 tau_s
-    max_command_age_s: float | None = None  # header stamp older than this is rejected; None -> watchdog_s
+    max_command_age_s: float | None = None  # a command answering a state (or stamped) older than this
+                                         # is rejected; None -> watchdog_s (2 tau_s by default)
     traction_coeff: float = 0.4          # base force limit = traction_coeff * total mass * g (see README)
     joint_state_rate_hz: float = 100.0   # joint_states and ground truth, plus one at every control instant;
                                          # lockstep: joint_states only at the control instants (see README)

@@ -11,7 +11,9 @@ SIGTERM after ``shutdown.sigint_timeout_s``, SIGKILL after ``shutdown.sigterm_ti
 (a second Ctrl-C skips the wait), then the router.
 
 Exit code: 0 when every required node ended cleanly; 1 when a required node failed (non-zero
-exit after its restarts, or it had to be killed); 2 for an invalid launch file.
+exit after its restarts, death from a signal it was not sent, or it had to be killed); 2 for
+an invalid launch file. A node that dies from the launcher's own SIGINT/SIGTERM at the stop
+(e.g. caught in its interpreter's shutdown) was stopped as asked: "stopped by SIGINT", clean.
 """
 from __future__ import annotations
 
@@ -250,7 +252,7 @@ class Launcher:
         for c in self.sup.children.values():
             if c.name == "router":
                 continue
-            text = f"{c.name} {describe_exit(c.returncode)}" + (" after SIGKILL" if c.killed else "")
+            text = f"{c.name} {c.describe()}" + (" after SIGKILL" if c.killed else "")
             if c.restarts:
                 text += f" ({c.restarts} restart{'s' if c.restarts > 1 else ''})"
             parts.append(text)

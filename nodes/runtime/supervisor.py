@@ -5,6 +5,11 @@ stop; this module only manages processes. Children run in their own session (pro
 group), so a Ctrl-C at the terminal reaches only the launcher, which then stops them in
 order: SIGINT, then SIGTERM after ``sigint_timeout_s``, then SIGKILL after
 ``sigterm_timeout_s``.
+
+A child that dies from the SIGINT or SIGTERM the supervisor sent it while stopping has been
+stopped as asked: that is a clean end, not a failure (a Python process whose own shutdown is
+under way when the signal arrives dies from it: the interpreter puts the default handlers back
+as it finalises). A child that dies from a signal on its own, or needs SIGKILL, has failed.
 """
 from __future__ import annotations
 
@@ -38,6 +43,7 @@ class Child:
     returncode: int | None = None  # of the last exit
     restart_at: float = 0.0
     killed: bool = False  # needed SIGKILL to stop
+    stop_signal: int | None = None  # the last orderly stop signal (SIGINT/SIGTERM) sent to this run of it
     reader: threading.Thread | None = None
 
     @property
@@ -45,9 +51,21 @@ class Child:
         return self.spec.name
 
     @property
+    def stopped_by_request(self) -> bool:
+        """Died from the orderly stop signal the supervisor sent (a clean end)."""
+        return self.stop_signal is not None and self.returncode == -self.stop_signal and not self.killed
+
+    @property
     def failed(self) -> bool:
-        """Ended for good with a non-zero code, or had to be killed."""
-        return self.state == "exited" and (self.returncode != 0 or self.killed)
+        """Ended for good with a non-zero code (other than dying from the stop signal it was sent),
+        or had to be killed."""
+        return self.state == "exited" and ((self.returncode != 0 and not self.stopped_by_request) or self.killed)
+
+    def describe(self) -> str:
+        """How it ended, e.g. ``exited with code 0``, ``stopped by SIGINT``, ``killed by SIGSEGV``."""
+        if self.stopped_by_request:
+            return f"stopped by {signal.Signals(self.stop_signal).name}"
+        return describe_exit(self.returncode)
 
 
 def describe_exit(code: int | None) -> str:
@@ -95,7 +113,7 @@ class Supervisor:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "MMPC_PARENT_PID": str(os.getpid()), **child.spec.env}
         child.popen = subprocess.Popen(child.spec.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                        stdin=subprocess.DEVNULL, env=env, start_new_session=True)
-        child.state, child.returncode, child.killed = "running", None, False
+        child.state, child.returncode, child.killed, child.stop_signal = "running", None, False, None
         child.reader = threading.Thread(target=self._pump, args=(child, child.popen.stdout), daemon=True,
                                         name=f"output-{name}")
         child.reader.start()
@@ -150,6 +168,8 @@ class Supervisor:
             for c in alive:
                 if sig == signal.SIGKILL:
                     c.killed = True
+                else:
+                    c.stop_signal = sig
                 try:
                     c.popen.send_signal(sig)
                 except ProcessLookupError:

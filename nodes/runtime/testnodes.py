@@ -4,12 +4,16 @@
   message's index, 0, 1, 2, ...); can skip indices to simulate loss.
 - ``echo``: receives ``bench/ping``, checks that indices arrive in order, answers each on
   ``bench/pong``, and emits ``echo_done received=N lost=L out_of_order=K`` after ``expect``.
-- ``misbehave``: prints lines, emits an event, exits with a code after a time, and can
-  ignore SIGINT / SIGTERM (for the launcher's escalation, restart and exit-code tests).
+- ``misbehave``: prints lines, emits an event, exits with a code (or dies from a signal)
+  after a time, can ignore SIGINT / SIGTERM, and can linger in its shutdown with the default
+  signal handlers, as a Python process does while it finalises (for the launcher's
+  escalation, restart and exit-code tests).
 """
 from __future__ import annotations
 
+import os
 import signal
+import time
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -110,6 +114,8 @@ class MisbehaveParams:
     ignore_sigterm: bool = False
     exit_after_s: float | None = None  # stop by itself after this long (wall clock)
     exit_code: int = 0  # the exit code when it stops by itself
+    exit_signal: str | None = None  # instead: die from this signal (e.g. "SIGINT") after exit_after_s
+    linger_s: float = 0.0  # after its loop ends: print "lingering", then this long with SIG_DFL handlers
     event_after_s: float | None = None  # emit `event` after this long
     event: str = "converged"
 
@@ -123,9 +129,25 @@ class Misbehave(Node):
         for line in p.lines:
             self.log(line)
         if p.exit_after_s is not None:
-            self.every(p.exit_after_s, lambda now: self.request_stop(p.exit_code), wall=True)
+            self.every(p.exit_after_s, self._exit, wall=True)
         if p.event_after_s is not None:
             self.every(p.event_after_s, lambda now: self.emit_event(p.event, f"from {self.name}"), wall=True)
+
+    def _exit(self, now_ns: int) -> None:
+        if self.params.exit_signal is None:
+            self.request_stop(self.params.exit_code)
+            return
+        sig = signal.Signals[self.params.exit_signal]
+        signal.signal(sig, signal.SIG_DFL)
+        os.kill(os.getpid(), sig)  # dies from it, on its own
+
+    def on_stop(self) -> None:
+        if self.params.linger_s > 0:
+            # what the interpreter does as it finalises: the default handlers are back
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            self.log("lingering")
+            time.sleep(self.params.linger_s)
 
     def on_start(self) -> None:
         if self.params.ignore_sigint:
