@@ -303,6 +303,21 @@ def speed_violations(joint_states: list[Sample], qdot_max: np.ndarray, tol: floa
     return bad
 
 
+def speed_over_limit_unsaturated(joint_states: list[Sample], qdot_max: np.ndarray, effort_max: np.ndarray,
+                                 tol: float = 0.02) -> list[str]:
+    """Arm speeds over their limits by more than ``tol`` while that joint's effort (the torque its
+    drive applied, JointState.effort) was below its limit: not explained by a saturated drive
+    (a drive at full torque can be back-driven past an in-U target: a tracking event)."""
+    bad = []
+    for s in joint_states:
+        arm, _ = speeds(s.msg)
+        tau = np.array([e for e, n in zip(s.msg.effort, s.msg.name) if n.startswith("wam_")])
+        over = (np.abs(arm) > (1.0 + tol) * qdot_max) & (np.abs(tau) < 0.999 * effort_max)
+        if over.any():
+            bad.append(f"t={s.stamp_ns * 1e-9:.3f}s qdot={np.round(arm, 3).tolist()} effort={np.round(tau, 1).tolist()}")
+    return bad
+
+
 def ee_box_violations(poses: list[Sample], lower, upper, tol_m: float = 1e-3) -> list[str]:
     bad = []
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
@@ -332,4 +347,4 @@ def report_line(fault: str, **figures) -> str:
 
 __all__ = ["Stack", "Recorder", "Sample", "SHORT_SCENARIO", "LOOSE_CONVERGENCE", "speeds", "stopped",
            "first_stop_after", "last_before", "values", "within_limits",
-           "speed_violations", "ee_box_violations", "report_line", "fmt_s", "FileRecorder"]
+           "speed_violations", "speed_over_limit_unsaturated", "ee_box_violations", "report_line", "fmt_s", "FileRecorder"]

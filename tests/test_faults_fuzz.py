@@ -10,8 +10,10 @@ well-formed commands far outside the input set U. Then:
 - each sample a node's input check refused is counted on its diagnostics, exactly as an
   independent subscriber beside it counted the same samples, and at least as many as the
   categories sent that must be refused (wrong type, bad attachment, non-finite);
-- no command outside U reached the motors: every measured arm speed within its URDF limit,
-  every wheel speed within its limit, the plant's constraint monitor clean;
+- no command outside U reached the motors: the plant's constraint monitor clean (its
+  ``motor_command`` tally checks the drives' velocity targets against U), every wheel speed
+  within its limit, and every measured arm speed within its URDF limit except where that
+  joint's drive was at its torque limit (a tracking event, counted on ``plant: drives``);
 - the loop still works afterwards: commands flow again.
 """
 from __future__ import annotations
@@ -26,7 +28,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from helpers_faults import LOOSE_CONVERGENCE, Stack, speed_violations, speeds, values
+from helpers_faults import LOOSE_CONVERGENCE, Stack, speed_over_limit_unsaturated, speeds, values
+from mmpc.estimator.params import EstimatorParams
 from mmpc.model.robot import RobotModel
 from mmpc.msgs import codec, samples, topics
 
@@ -40,6 +43,8 @@ KINDS = ["random_bytes", "truncated", "other_type_own_encoding", "other_type_top
          "huge_array", "stamp_past", "stamp_future", "no_attachment", "garbage_attachment", "outside_U"]
 #: topics a node reads without the runtime's stamp-order check (it orders them itself)
 UNCHECKED_STAMPS = {"base_pose_fix"}
+#: topics a node refuses stamps ahead of its clock on (realtime: the wall clock), and the tolerance
+FUTURE_CHECKED = {"joint_states": EstimatorParams().max_future_s, "base_pose_fix": EstimatorParams().max_future_s}
 #: kinds the runtime's input check must refuse, and the reason it gives
 CERTAIN = {"other_type_own_encoding": "wrong_type", "no_attachment": "bad_attachment",
            "garbage_attachment": "bad_attachment", "non_finite": "non_finite"}
@@ -193,7 +198,10 @@ def test_fuzzing_every_topic_crashes_nothing_and_nothing_outside_U_moves_the_mot
 
     witness = stack.session()
     witnessed = {name: Inbox(witness.session, name, stack.robot, depth=100_000, overflow="block",
-                             check_stamps=name not in UNCHECKED_STAMPS) for name in CHECKED_BY}
+                             check_stamps=name not in UNCHECKED_STAMPS,
+                             **({"max_future_s": FUTURE_CHECKED[name], "now_ns": time.time_ns}
+                                if name in FUTURE_CHECKED else {}))
+                 for name in CHECKED_BY}
     fuzz = Fuzzer(stack.session(), rec)
     time.sleep(0.5)  # let the rogue publishers' routes settle
 
@@ -253,7 +261,7 @@ def test_fuzzing_every_topic_crashes_nothing_and_nothing_outside_U_moves_the_mot
     # nothing outside U reached the motors
     model = RobotModel.load()
     js = rec["joint_states"]
-    over = speed_violations(js, model.qdot_max_rad_s)
+    over = speed_over_limit_unsaturated(js, model.qdot_max_rad_s, model.effort_limits)  # not drive saturation
     if over:
         findings.append(f"arm speed over its limit: {over[:3]}")
     wheel_max = max(np.abs(speeds(s.msg)[1]).max() for s in js)
@@ -305,6 +313,12 @@ def test_commands_outside_U_are_held_to_U_at_the_motors(start_node, test_session
     print("worst measured speed / limit per arm joint", np.round(ratio, 4), "wheels", round(wheels, 3), "of",
           round(model.omega_max_rad_s, 3), "| plant:", constraints.message)
     assert int(drives["limits.joint_speed_clipped"]) + int(drives["limits.twist_scaled"]) > 0, drives  # it had to act
+    # U at the motors: the monitor's motor_command tally (the drives' velocity targets) and no
+    # measured over-speed that a saturated drive does not explain, both inside "within limits"
     assert constraints.message == "within limits", values(constraints)
-    assert np.all(ratio <= 1.02), ratio  # the plant's own monitor's tolerance (PlantParams.speed_limit_tol)
+    assert int(values(constraints)["violation.motor_command.steps"]) == 0, values(constraints)
+    # the measured speeds, from the wire: over the limit (+ the monitor's 2 %) only where that
+    # joint's drive was at its torque limit (back-driven through the arm's coupling: tracking)
+    assert speed_over_limit_unsaturated(seen, model.qdot_max_rad_s, model.effort_limits) == []
+    print("tracking (drive saturated):", {k: v for k, v in drives.items() if k.startswith("tracking.")})
     assert wheels <= 1.05 * model.omega_max_rad_s, wheels  # + the 1 % wheel-speed noise

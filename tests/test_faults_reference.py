@@ -19,8 +19,8 @@ import time
 import numpy as np
 import pytest
 
-from helpers_faults import (LOOSE_CONVERGENCE, Stack, fmt_s, report_line, speed_violations, speeds, values,
-                            within_limits)
+from helpers_faults import (LOOSE_CONVERGENCE, Stack, fmt_s, report_line, speed_over_limit_unsaturated, speeds,
+                            values, within_limits)
 from mmpc.model.robot import RobotModel
 from mmpc.msgs import codec
 from mmpc.nmpc.config import NmpcConfig
@@ -103,7 +103,7 @@ def test_unreachable_goals_rejected_outside_the_box_settled_short_inside(tmp_pat
     # no constraint broken on the way or at rest
     js = rec["joint_states"]
     findings = [f"joint limit: {x}" for x in within_limits(js, model.q_lower, model.q_upper)[:3]]
-    over = speed_violations(js, model.qdot_max_rad_s)
+    over = speed_over_limit_unsaturated(js, model.qdot_max_rad_s, model.effort_limits)
     if over:
         worst = np.max([np.abs(speeds(s.msg)[0]) / model.qdot_max_rad_s for s in js], axis=0)
         findings.append(f"arm speed over its limit in {len(over)} joint states (worst / limit per joint "

@@ -190,6 +190,38 @@ def test_stale_future_and_old_commands_are_rejected(robot):
         assert sim.status()["commands.accepted"] == 1
 
 
+def test_a_command_answering_an_old_state_is_stale_however_fresh_its_header(robot):
+    """A planner frozen mid-solve wakes and sends its answer with a fresh header stamp: the age
+    of the state it answers (limit max_command_age_s, default 2 tau) is what refuses it."""
+    with make(robot) as sim:
+        limit = sim.params.max_command_age_ns
+        assert limit == round(2 * sim.params.tau_s * 1e9) == sim.params.watchdog_ns
+        run(sim, 1.0)
+        t = sim.t_ns
+        assert sim.submit(cmd(sim, stamp_ns=t, state_stamp_ns=t - limit - 1)) == "stale"
+        assert sim.submit(cmd(sim, stamp_ns=t, state_stamp_ns=t - limit)) is None  # at the limit: still valid
+        assert sim.status()["commands.rejected.stale"] == 1 and sim.status()["commands.accepted"] == 1
+    with make(robot, max_command_age_s=0.05) as sim:
+        run(sim, 1.0)
+        t = sim.t_ns
+        assert sim.submit(cmd(sim, stamp_ns=t, state_stamp_ns=t - 60_000_000)) == "stale"
+        assert sim.submit(cmd(sim, stamp_ns=t, state_stamp_ns=t - 40_000_000)) is None
+
+
+def test_lockstep_answer_is_never_stale_by_age_however_long_the_solve(robot):
+    """Lockstep: the plant's time stands still while it awaits, so the answer to the awaited
+    instant is 0 s old on arrival (a wall-clock wait of any length does not age it)."""
+    with make(robot, mode="lockstep") as sim:
+        for _ in range(4):
+            sim.step_period()
+        awaited = sim.t_ns
+        # the planner's header stamp is its clock topic's time: the same instant
+        assert sim.submit(cmd(sim, stamp_ns=awaited, state_stamp_ns=awaited), awaited_state_ns=awaited) is None
+        sim.step_period()
+        # an answer to the previous instant arriving late is refused (not awaited, not newer)
+        assert sim.submit(cmd(sim, state_stamp_ns=awaited), awaited_state_ns=sim.t_ns) == "stale"
+
+
 def test_ground_truth_matches_pinocchio_forward_kinematics(robot):
     with make(robot, watchdog_s=10.0) as sim:
         sim.submit(cmd(sim, (0.03, 0.01, -0.05), (0.2, -0.1, 0.3, 0.2, -0.4, 0.3, 0.5)))
@@ -304,6 +336,63 @@ def test_monitor_counts_each_kind_of_violation():
     assert s["violation.wheel_speed.steps"] == 1 and s["violation.wheel_speed.worst_rad_per_s"] == pytest.approx(0.1)
     assert s["violation.ee_box.steps"] == 2 and s["violation.ee_box.episodes"] == 1
     assert s["violation.ee_box.worst_m"] == pytest.approx(0.1) and s["violation.ee_box.time_s"] == pytest.approx(0.02)
+
+
+def test_monitor_tells_a_saturated_drive_from_a_violation_of_U():
+    from mmpc.plant.monitor import ConstraintMonitor
+
+    m = ConstraintMonitor(q_lower_rad=np.full(7, -1.0), q_upper_rad=np.full(7, 1.0), qdot_max_rad_s=np.full(7, 0.5),
+                          omega_max_rad_s=0.6, ee_lower_m=None, ee_upper_m=None, joint_limit_tol_rad=1e-3,
+                          speed_limit_tol=0.02)
+    fast = dict(q_rad=np.zeros(7), qdot_rad_s=np.r_[0.0, 0.6, np.zeros(5)], omega_rad_s=np.zeros(4), p_world_ee_m=None)
+    m.update(**fast, arm_saturated=np.r_[False, True, np.zeros(5, bool)])   # back-driven at full torque
+    m.update(**fast, arm_saturated=np.r_[True, False, np.zeros(5, bool)])   # another joint saturated: no excuse
+    m.update_motor_targets(np.full(7, 0.5), np.full(4, 0.6))                 # on the limits: inside U
+    m.update_motor_targets(np.r_[0.5 + 1e-6, np.zeros(6)], np.zeros(4))    # a target outside U
+    s, t = m.summary(dt_s=0.01), m.tracking_summary(dt_s=0.01)
+    assert t["tracking.joint_speed.steps"] == 1 and t["tracking.joint_speed.worst_rad_per_s"] == pytest.approx(0.1)
+    assert s["violation.joint_speed.steps"] == 1 and s["violation.joint_speed.worst_rad_per_s"] == pytest.approx(0.1)
+    assert s["violation.motor_command.steps"] == 1 and s["violation.motor_command.worst_rad_per_s"] == pytest.approx(1e-6)
+
+
+def test_a_speed_overshoot_is_a_saturated_drive_and_rigid_body_dynamics(robot):
+    """Full-speed reversal of every joint: wam_j2 is back-driven past 0.5 rad/s; the plant counts it
+    as tracking (its torque at the URDF effort), and pinocchio's ABA with the torques PyBullet
+    applied gives the same speeds (an independent implementation of the dynamics)."""
+    import pinocchio as pin
+    from mmpc.model.variants import urdf_path
+
+    m = pin.buildModelFromUrdf(str(urdf_path(robot.variant, planar=True)))
+    d = m.createData()
+    with make(robot, watchdog_s=10.0) as sim:
+        names = ["base_x_joint", "base_y_joint", "base_yaw_joint", *robot.wheel_joint_names, *robot.arm_joint_names]
+        joints = [m.joints[m.getJointId(n)] for n in names]
+        qdot = 0.5 * np.array([1, -1, 1, -1, 1, -1, 1.0])
+        sim.submit(cmd(sim, qdot=qdot))
+        run(sim, 0.2)
+        sim.submit(cmd(sim, qdot=-qdot))
+        worst, max_err = 0.0, 0.0
+        for _ in range(12):
+            st0 = sim._bc.getJointStates(sim.body, sim._all_idx)
+            sim.step()
+            st1 = sim._bc.getJointStates(sim.body, sim._all_idx)
+            q, v, tau = pin.neutral(m), np.zeros(m.nv), np.zeros(m.nv)
+            for jm, s0, s1 in zip(joints, st0, st1):
+                q[jm.idx_q:jm.idx_q + jm.nq] = [math.cos(s0[0]), math.sin(s0[0])] if jm.nq == 2 else [s0[0]]
+                v[jm.idx_v], tau[jm.idx_v] = s0[1], s1[3]
+            v1 = v + sim.dt_s * pin.aba(m, d, q, v, tau)
+            v1_arm = np.array([v1[jm.idx_v] for jm in joints[-7:]])
+            ratio = float(np.max(np.abs(sim.arm_qdot) / robot.qdot_max_rad_s))
+            if ratio > worst:  # the step of the largest overshoot
+                worst, max_err = ratio, float(np.max(np.abs(v1_arm - sim.arm_qdot)))
+        st = sim.status()
+    assert worst > 1.05  # the overshoot is real ...
+    assert st["tracking.joint_speed.steps"] > 0 and st["violation.joint_speed.steps"] == 0  # ... and saturated
+    assert st["violation.motor_command.steps"] == 0
+    # rigid-body dynamics under the applied torques, at the step of the largest overshoot (the
+    # later braking steps agree to ~0.03 rad/s only: PyBullet's reported torque is not the
+    # whole impulse there; not investigated further)
+    assert max_err < 1e-3, max_err
 
 
 def test_manipulability_is_checked_at_the_joint_state_rate(robot):

@@ -19,7 +19,13 @@ How the robot is simulated (and where it departs from the real one):
   limit reached) the wheels still turn at H u: that is wheel slip, as on the real robot.
 - **Arm**: the seven joints are velocity-driven with the URDF's effort (the WAM's torque
   limits), under gravity, so inertia and gravity make the real motion differ from the
-  command. PyBullet also enforces the URDF's position limits as hard stops.
+  command. PyBullet also enforces the URDF's position limits as hard stops. A drive at its
+  torque limit can be back-driven past its (in-U) target: reversing every joint at full
+  speed in one period makes wam_j2 (60 N m) overshoot 0.5 rad/s by up to 20 % and wam_j4
+  (20 N m) by up to 60 % for a few ms, through the mass matrix's coupling to the other
+  joints' accelerations (pinocchio's ABA with the torques PyBullet reports gives the same
+  speeds; halving the step or 10x the solver iterations changes nothing). The monitor counts
+  that as drive tracking, not a violation of U (``mmpc.plant.monitor``).
 - **Hardware limits, whatever the planner sent**: the twist is scaled as a whole so that
   ``||H u||_inf <= omega_max`` (the set U_mr after eq. 2), joint speeds are clipped to
   ``qdot_max`` (URDF ``velocity``), and a joint at a position limit is not driven further
@@ -58,6 +64,8 @@ __all__ = ["PlantSim", "InitialState", "Outputs"]
 
 BASE_JOINTS = ("base_x_joint", "base_y_joint", "base_yaw_joint")
 BASE_AXES = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+#: a drive whose applied torque is this fraction of its limit counts as saturated
+SATURATED = 0.999
 
 
 @dataclass(frozen=True)
@@ -322,7 +330,9 @@ class PlantSim:
         hi = np.maximum((self.model.q_upper - s.arm_q) / self.dt_s, 0.0)
         qdot_safe = np.clip(qdot, lo, hi)
         self.limit_guard_steps += int(not np.array_equal(qdot_safe, qdot))
-        targets = np.concatenate([v_world, u[2:3], self.model.H @ u, qdot_safe])
+        omega = self.model.H @ u
+        self.monitor.update_motor_targets(qdot_safe, omega)  # U at the motors (issue 10)
+        targets = np.concatenate([v_world, u[2:3], omega, qdot_safe])
         forces = self._force_limits.copy()
         forces[:2] = self._traction_split(v_world - s.base_v[:2])
         self._bc.setJointMotorControlArray(self.body, self._all_idx, self._pb.VELOCITY_CONTROL,
@@ -332,10 +342,14 @@ class PlantSim:
         self.pybullet_wall_s += time.perf_counter() - t0
         self.n_steps += 1
         self._state = s = self._read_state()
-        self.base_saturated_steps += int(np.hypot(*s.base_f[:2]) >= 0.999 * self._force_limits[0]
-                                         or abs(s.base_f[2]) >= 0.999 * self._force_limits[2])
+        self.base_saturated_steps += int(np.hypot(*s.base_f[:2]) >= SATURATED * self._force_limits[0]
+                                         or abs(s.base_f[2]) >= SATURATED * self._force_limits[2])
         p_ee, quat_ee = self._link_frame(self._ee_link)
-        self.monitor.update(s.arm_q, s.arm_v, s.wheel_v, p_ee)
+        n_base, n_wheel = len(self._base_idx), len(self._wheel_idx)
+        wheel_lim, arm_lim = self._force_limits[n_base:n_base + n_wheel], self._force_limits[n_base + n_wheel:]
+        self.monitor.update(s.arm_q, s.arm_v, s.wheel_v, p_ee,
+                            arm_saturated=np.abs(s.arm_tau) >= SATURATED * arm_lim,
+                            wheel_saturated=np.abs(s.wheel_tau) >= SATURATED * wheel_lim)
         return self._outputs(p_ee, quat_ee)
 
     def _traction_split(self, dv_world: np.ndarray) -> np.ndarray:
@@ -476,6 +490,7 @@ class PlantSim:
         }
         for reason, n in sorted(g.rejected.items()):
             out[f"commands.rejected.{reason}"] = n
+        out.update(self.monitor.tracking_summary(self.dt_s))  # drive saturation: on "drives", not a violation
         out.update(self.monitor.summary(self.dt_s, {"manipulability": 1.0 / self.params.joint_state_rate_hz}))
         return out
 
