@@ -176,3 +176,33 @@ def test_half_turn_direction(robot, scenarios):
     omega = rot_z(m.base_pose[2]) @ robot.jacobian_base(m.q)[3:6] @ qdot
     assert omega[2] < 0 and abs(omega[2]) > 10 * np.linalg.norm(omega[:2])
     assert half_turn_direction(m.R_world_ee, scenarios[2].R_ref, m.q, 0.0, robot, 0.35) is None
+
+
+def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot, scenarios):
+    """A solver iterate whose first control takes det(J J^T) below eps at the next instant (as a
+    real-time iteration cut off by its budget can return) is refused: the fallback answers."""
+    nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    s = scenarios[1]
+    measured = start_of(robot, s)
+    q0 = np.asarray(measured.q, float)
+    # straight up (q = 0) is singular: full speed towards it on the bent joints 2, 4, 6
+    qdot_bad = -np.sign(q0) * np.asarray(robot.qdot_max_rad_s) * (np.abs(q0) > 0)
+    tau = nmpc.config.tau_s
+    assert robot.manipulability(q0 + tau * qdot_bad) < nmpc.config.eps_manipulability < robot.manipulability(q0)
+
+    good = nmpc.solve(measured, (s.p_ref, s.R_ref))          # a good plan first, for the fallback
+    assert good.fallback == "none"
+    assert robot.manipulability(q0 + tau * good.qdot) >= nmpc.config.eps_manipulability * (1 - 1e-6)
+
+    real_solve = nmpc.backend.solve
+
+    def bad_iterate(*args, **kwargs):
+        out = real_solve(*args, **kwargs)
+        out.w[nmpc.ocp.u_slice(0)] = np.concatenate([np.zeros(3), qdot_bad])
+        return out
+
+    nmpc.backend.solve = bad_iterate
+    r = nmpc.solve(measured, (s.p_ref, s.R_ref))
+    assert r.status == Status.SINGULAR_STEP
+    assert r.fallback in ("shifted", "zero")
+    assert robot.manipulability(q0 + tau * r.qdot) >= min(nmpc.config.eps_manipulability, robot.manipulability(q0))

@@ -50,6 +50,7 @@ class Status(IntEnum):
     OUTSIDE_U = 5          # the solver's command is outside U beyond the tolerance
     BAD_INPUT = 6          # the measured state or the reference is not finite / wrong size
     EXCEPTION = 7          # anything else (caught, never raised in the loop)
+    SINGULAR_STEP = 8      # the command would take the arm below the singularity threshold (15e)
 
 
 @dataclass

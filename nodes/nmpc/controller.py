@@ -13,6 +13,8 @@ Failure handling (``result.fallback``):
 - ``none``: the solver's first control, checked against U (|H u|_inf <= omega_max,
   |qdot|_inf <= qdot_max) and clipped onto it if it is outside by no more than
   ``command_tol`` (relative; ``result.clipped``), else the solve counts as failed;
+- the command must also keep det(J J^T) >= eps at the next instant (exact joint integration),
+  or raise it; else the solve counts as failed (``Status.SINGULAR_STEP``);
 - ``shifted``: the solve failed or overran ``time_budget_s``: the next control of the last
   good solution, if the rest of that plan, simulated from the measured state with the
   prediction model, still meets the OCP's constraints;
@@ -171,6 +173,8 @@ class Nmpc:
             if u_cmd is None:
                 status, text = Status.OUTSIDE_U, f"command outside U by {violation:.3g} (relative)"
             clipped = violation > 0.0
+        if status == Status.SOLVED and not self._step_keeps_manipulability(x_hat, u_cmd):
+            status, text = Status.SINGULAR_STEP, "command would take det(J J^T) below eps at the next instant"
         if status != Status.SOLVED:
             return self._fallback(t0, status, text, out, x_hat, measured, p_ref, R_ref, cold, seeded)
         # success: keep the solution as the warm start and as the plan for the fallback
@@ -233,6 +237,22 @@ class Nmpc:
         qdot = np.clip(qdot, -ocp.qdot_max_rad_s, ocp.qdot_max_rad_s)
         u = scale_to_wheel_limit(ocp.H, u, ocp.omega_max_rad_s * (1.0 - 1e-12))
         return np.concatenate([u, qdot]), violation
+
+    def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
+        """Does the command keep the singularity constraint (15e) at the next instant?
+
+        The arm's joints integrate exactly (q + tau qdot), so this checks the real next state,
+        not the model's. A real-time iteration cut off by its time budget can return a first
+        control that its linearisation accepted but the nonlinear constraint does not; the
+        fallback answers instead. A command that raises det(J J^T) is always accepted (the
+        robot may start below the threshold, or be pushed there)."""
+        ocp = self.ocp
+        sing = ocp.sx.singularity
+        q0 = x_hat[12:19]
+        q1 = q0 + self.config.tau_s * u_cmd[3:10]
+        c0, c1 = float(sing(q0)), float(sing(q1))
+        slack = 1e-6 * abs(ocp.c_min)        # solver tolerance on an active constraint
+        return c1 >= ocp.c_min - slack or c1 >= c0
 
     def _tail_feasible(self, x_hat: np.ndarray, U_tail: np.ndarray) -> bool:
         """Does the plan's remaining controls, from x_hat with the model, meet the OCP's constraints?"""
