@@ -25,6 +25,8 @@ A rejected reference leaves the previous goal in place and says why.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import time
 from dataclasses import dataclass
@@ -163,11 +165,14 @@ class PlannerCore:
 
     ``controller``: the NMPC (default: ``mmpc.nmpc.Nmpc(robot, params.nmpc)``, built here,
     before any state arrives: that build is what ``build_time_s`` measures).
+    ``wall_clock_budgets``: False (lockstep) builds the default NMPC without its wall-clock
+    budgets, so that what it answers does not depend on the machine's load and seeded runs
+    repeat exactly; solves longer than the budget are still counted as deadline misses.
     """
 
     def __init__(self, params: PlannerParams, *, controller: Controller | None = None,
                  first_goal: Goal | None = None, robot: RobotModel | None = None,
-                 refuse_future: bool = True) -> None:
+                 refuse_future: bool = True, wall_clock_budgets: bool = True) -> None:
         self.params = params
         # a state stamped far ahead of "now" means the clocks disagree (realtime); in lockstep it
         # only means the `clock` sample has not arrived yet (no order across topics): not refused
@@ -185,7 +190,9 @@ class PlannerCore:
         self.H = np.asarray(robot.H, float)
         t0 = time.perf_counter()
         if controller is None:
-            controller = Nmpc(robot, params.nmpc)
+            nmpc_config = params.nmpc if wall_clock_budgets else dataclasses.replace(
+                params.nmpc, time_budget_s=None, rti_iteration_budget_s=None)
+            controller = Nmpc(robot, nmpc_config)
         self.controller = controller
         self.build_time_s = time.perf_counter() - t0
         self.goal = first_goal if first_goal is not None else goal_from_params(params)

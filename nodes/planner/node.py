@@ -61,7 +61,8 @@ class PlannerNode(Node):
         self._shown: dict[str, tuple[int, str]] = {}  # status -> (level, message) last reported
         t0 = time.perf_counter()
         self.core = PlannerCore(p, first_goal=goal_from_params(p, self.ctx.scenario),
-                                refuse_future=self.ctx.timing == "realtime")
+                                refuse_future=self.ctx.timing == "realtime",
+                                wall_clock_budgets=self.ctx.timing == "realtime")
         self.log(f"{self.name}: solver ({p.nmpc.backend}, N={p.nmpc.horizon}, tau={p.tau_s} s) built in "
                  f"{self.core.build_time_s:.2f} s (setup {time.perf_counter() - t0:.2f} s); {self.ctx.timing}; "
                  f"goal {self.core.goal.describe()}")
