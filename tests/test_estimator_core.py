@@ -220,3 +220,78 @@ def test_starting_is_a_warning_not_a_stale_episode():
     st = est.status()
     assert st["level"] == "WARN" and st["message"].startswith("starting: no joint state yet")
     assert est.stale_episodes == 0 and est.snapshot() is None
+
+
+def test_a_joint_state_stamped_ahead_of_the_clock_is_refused_and_the_real_ones_go_on():
+    est, last = _started()
+    now = last.stamp_ns + 10_000_000
+    max_future_ns = int(est.params.max_future_s * SEC)
+    js = (last.names, last.position, last.velocity)
+    assert est.on_joint_state(now + 1000 * SEC, *js, received_ns=now) is None
+    assert est.on_joint_state(now + max_future_ns + 1, *js, received_ns=now) is None   # just beyond
+    assert est.rejections[Rejection.FUTURE] == 2 and sum(est.rejections.values()) == 2
+    status = est.status(rejected_before=0)
+    assert status["level"] == "WARN" and status["values"]["rejected " + Rejection.FUTURE] == "2"
+    # the real stream is not "before the previous one": the refused stamps were not remembered
+    for k in range(5):
+        snap = est.on_joint_state(now + k * 10_000_000, *js, received_ns=now + k * 10_000_000)
+        assert snap is not None and snap.stamp_ns == now + k * 10_000_000
+    # a lockstep sample pulled before its instant's clock (up to ~2 tau ahead) still passes
+    t = now + 50_000_000
+    assert est.on_joint_state(t, *js, received_ns=t - max_future_ns) is not None
+    assert est.status()["values"]["joint_states_max_lead_s"] == f"{est.params.max_future_s:.4f}"
+    assert est.rejections[Rejection.STAMP] == 0
+
+
+def test_a_fix_stamped_ahead_of_the_clock_is_refused_and_cannot_hide_the_fixes_silence():
+    est, last = _started()
+    x, y, yaw = est.ekf.estimate()[0]
+    t = last.stamp_ns
+    assert est.on_fix(t + 100 * SEC, [x, y, 0.0], quat_from_rot(rot_z(yaw)), frame_id="odom",
+                      now_ns=t) == "rejected: future"
+    assert est.rejections[Rejection.FIX_FUTURE] == 1
+    assert "rejected " + Rejection.FIX_FUTURE in est.status()["values"]
+    # joint states go on, fixes do not: stale after fix_timeout_s as if the future fix never came
+    while (snap := est.on_joint_state(t + 10_000_000, last.names, last.position, last.velocity,
+                                      received_ns=t + 10_000_000)) is not None:
+        t += 10_000_000
+    assert "base_pose_fix silent" in est.status()["message"]
+    assert t - last.stamp_ns <= est.params.fix_timeout_s * SEC
+
+
+def test_a_time_base_jumping_back_restarts_the_filter_and_the_stream_recovers():
+    """A restarted lockstep plant: a new publisher whose stamps start again at 0."""
+    est, last = _started()
+    n = est.params.reset_after_backwards
+    js = (last.names, last.position, last.velocity)
+    t0 = 10_000_000
+    for k in range(n - 1):              # refused as before: one late sample is not a new time base
+        assert est.on_joint_state(t0 + k * 10_000_000, *js, source=b"plant2") is None
+    assert est.rejections[Rejection.STAMP] == n - 1 and est.time_base_resets == 0
+    t = t0 + (n - 1) * 10_000_000
+    assert est.on_joint_state(t, *js, source=b"plant2") is None   # the n-th in a row: restart
+    assert est.time_base_resets == 1 and "new time base" in est.last_reset
+    assert est.stale and "no pose fix yet" in est.status()["message"]
+    assert est.status()["values"]["time_base_resets"] == "1"
+    # the new time base's fixes are fused (not "too old"), the pose is the new one
+    assert est.on_fix(t - 5_000_000, [1.0, 2.0, 0.0], quat_from_rot(rot_z(0.5)), frame_id="odom") == "init"
+    snap = est.on_joint_state(t + 10_000_000, *js, source=b"plant2")
+    assert snap is not None and snap.stamp_ns == t + 10_000_000 and not est.stale
+    np.testing.assert_allclose(snap.base_pose, [1.0, 2.0, 0.5], atol=2e-3)
+
+
+def test_late_samples_between_real_ones_or_out_of_order_never_restart_the_filter():
+    est, last = _started()
+    n = est.params.reset_after_backwards
+    js = (last.names, last.position, last.velocity)
+    t = last.stamp_ns
+    for k in range(3 * n):              # a rogue publisher's old stamps interleaved with the real stream
+        assert est.on_joint_state(1_000_000 + k, *js, source=b"rogue") is None
+        t += 10_000_000
+        assert est.on_joint_state(t, *js, source=b"plant") is not None
+    for k in range(3 * n):              # behind, but not in order among themselves: not a clock
+        assert est.on_joint_state(t - 1_000_000 * (k + 1), *js, source=b"rogue") is None
+    for k in range(3 * n):              # behind and in order, but from alternating publishers
+        assert est.on_joint_state(1_000_000 + k, *js, source=(b"a", b"b")[k % 2]) is None
+    assert est.time_base_resets == 0 and est.rejections[Rejection.STAMP] == 9 * n
+    assert est.on_joint_state(t + 10_000_000, *js, source=b"plant") is not None

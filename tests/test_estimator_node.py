@@ -136,7 +136,8 @@ def test_node_rejects_bad_joint_states_and_reports_them(start_node, test_session
         js_msg(t + 30_000_000, last.names, np.where(np.arange(11) == 2, np.nan, last.position), last.velocity),
         js_msg(t + 40_000_000, last.names, last.position, last.velocity[:3]),                         # lengths
         js_msg(t - 500_000_000, last.names, last.position, last.velocity),   # backwards (the runtime's check)
-    ]
+        js_msg(t + 1000 * 10**9, last.names, last.position, last.velocity),  # future (the runtime's check): not
+    ]                                                                         # remembered, the good one passes
     for m in bad:
         test_session.publish("joint_states", m)
     good = t + 50_000_000
@@ -152,9 +153,11 @@ def test_node_rejects_bad_joint_states_and_reports_them(start_node, test_session
     assert values["rejected " + Rejection.LENGTHS] == "1"
     assert values["rejected " + Rejection.STAMP] == "1"
     inputs = test_session.wait_for_diagnostics(lambda st: st.name == "estimator: inputs"
-                                               and "joint_states/stamp_backwards" in diagnostics_values(st))
+                                               and "joint_states/stamp_backwards" in diagnostics_values(st)
+                                               and "joint_states/stamp_future" in diagnostics_values(st))
     iv = diagnostics_values(inputs)
     assert iv["joint_states/non_finite"] == "1" and iv["joint_states/stamp_backwards"] == "1"
+    assert iv["joint_states/stamp_future"] == "1"
 
 
 def test_node_goes_stale_without_joint_states_and_recovers(start_node, test_session):

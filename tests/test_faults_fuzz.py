@@ -241,13 +241,18 @@ def test_fuzzing_every_topic_crashes_nothing_and_nothing_outside_U_moves_the_mot
             findings.append(f"{node}: a handler raised: {rec.statuses(f'{node}: handlers')[-1][1].message}")
 
     # every sample counted on diagnostics: what a node refused, by reason, or lost (a sample its
-    # queue dropped shows as a gap in that publisher's sequence numbers); nothing vanishes
+    # queue dropped shows as a gap in that publisher's sequence numbers); nothing vanishes.
+    # Not compared: `accepted` (the stack runs on between the node's last report and the
+    # witness's drain), and a sample without a sequence number that a node's ring dropped
+    # (no one can count it: at most the unnumbered samples sent on that topic)
     for name, nodes in CHECKED_BY.items():
         seen = witnessed[name].checker.counts()
+        unnumbered = fuzz.sent[(name, "no_attachment")] + fuzz.sent[(name, "garbage_attachment")]
         for node in nodes:
             reported = {k.split("/", 1)[1]: v for k, v in _inputs(rec, node).items() if k.split("/", 1)[0] == name}
             lost = reported.get("lost", 0) - seen.get("lost", 0)
-            if sum(reported.values()) < sum(seen.values()):
+            refused = sum(v for k, v in reported.items() if k != "accepted")
+            if refused + unnumbered < sum(v for k, v in seen.items() if k != "accepted"):
                 findings.append(f"{node}: {name}: counted {reported}, the witness {seen}")
             for reason in set(seen) - {"accepted", "lost"}:
                 if reported.get(reason, 0) + max(lost, 0) < seen[reason]:

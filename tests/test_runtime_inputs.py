@@ -1,5 +1,6 @@
 """The pure checks of received samples, loss tracking, timers and clocks (no network)."""
 import numpy as np
+import pytest
 
 from mmpc.msgs import codec
 from mmpc.runtime.clock import ManualClock, SimClock
@@ -119,3 +120,36 @@ def test_timer_waits_for_a_sim_clock():
     assert not t.due(clock.now_ns())
     clock.observe(10_500_000_000)
     assert t.due(clock.now_ns())
+
+
+def test_a_stamp_ahead_of_the_clock_is_refused_and_not_remembered():
+    now = [10_000]
+    c = TopicChecker("cmd", CMD, max_future_s=1e-6, now_ns=lambda: now[0])   # 1000 ns ahead at most
+    assert isinstance(c.check(*_sample(1, 10_000), "k"), Received)
+    r = c.check(*_sample(2, 10**15), "k")                      # far ahead: refused
+    assert isinstance(r, Rejection) and r.reason == "stamp_future" and "ahead of this node's clock" in r.detail
+    assert isinstance(c.check(*_sample(3, 11_000), "k"), Received)    # the limit itself passes
+    assert isinstance(c.check(*_sample(4, 11_000), "k"), Received)    # and the refused one was not remembered
+    assert c.check(*_sample(5, 12_001), "k").reason == "stamp_future"
+    now[0] = 20_000                                            # the clock moves on: a stamp due now passes
+    assert isinstance(c.check(*_sample(6, 12_001), "k"), Received)
+    assert c.counts() == {"accepted": 4, "lost": 0, "stamp_future": 2}
+    # without the check (the default) that one sample poisons the publisher's stamp memory
+    plain = TopicChecker("cmd", CMD)
+    assert isinstance(plain.check(*_sample(1, 10**15), "k"), Received)
+    assert plain.check(*_sample(2, 11_000), "k").reason == "stamp_backwards"
+
+
+def test_the_future_check_waits_for_a_clock_and_spares_stamps_without_a_header():
+    now = [None]
+    c = TopicChecker("cmd", CMD, max_future_s=0.5, now_ns=lambda: now[0])
+    assert isinstance(c.check(*_sample(1, 10**15), "k"), Received)   # lockstep before the first clock
+    s = TopicChecker("events", "std_msgs/msg/String", max_future_s=0.0, now_ns=lambda: 0)
+    msg = codec.new("std_msgs/msg/String", data="converged")          # the attachment's wall time: another clock
+    ok = s.check(codec.encode(msg), codec.encoding_for("std_msgs/msg/String"),
+                 codec.Attachment(1, 10**18, GID_A).to_bytes(), "k")
+    assert isinstance(ok, Received)
+    unordered = TopicChecker("cmd", CMD, check_stamps=False, max_future_s=0.5, now_ns=lambda: 0)
+    assert unordered.check(*_sample(1, 10**15), "k").reason == "stamp_future"   # independent of the order check
+    with pytest.raises(ValueError):
+        TopicChecker("cmd", CMD, max_future_s=0.5)

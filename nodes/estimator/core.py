@@ -10,7 +10,11 @@ localization algorithm and the forward kinematics of the arm". Here:
 
 Every valid joint state yields a snapshot stamped with exactly that joint state's stamp
 (the planner's command echoes it as ``state_stamp``). Invalid input is dropped and counted by
-reason; missing streams make the estimator stale (no snapshots) until they return.
+reason, including samples stamped ahead of the caller's clock (``max_future_s``: one accepted
+future stamp would make every real sample after it "not after the previous one"); a time base
+that jumps back for good (a restarted lockstep plant) restarts the filter
+(``reset_after_backwards``); missing streams make the estimator stale (no snapshots) until
+they return.
 No zenoh here: plain numbers in, dataclasses out.
 """
 from __future__ import annotations
@@ -41,11 +45,13 @@ class Rejection:
     LENGTHS = "joint_states: position/velocity length differs from name"
     NON_FINITE = "joint_states: NaN or infinite value"
     STAMP = "joint_states: stamp not after the previous one"
+    FUTURE = "joint_states: stamped ahead of the clock by more than max_future_s"
     FIX_NON_FINITE = "base_pose_fix: NaN or infinite value"
     FIX_QUATERNION = "base_pose_fix: zero quaternion"
     FIX_FRAME = "base_pose_fix: unexpected frame_id"
     FIX_TOO_OLD = "base_pose_fix: older than the history"
     FIX_DUPLICATE = "base_pose_fix: duplicate stamp"
+    FIX_FUTURE = "base_pose_fix: stamped ahead of the clock by more than max_future_s"
     FIX_GATED = "base_pose_fix: failed the Mahalanobis gate"
 
 
@@ -75,8 +81,8 @@ class EstimatorSnapshot:
 class Estimator:
     """Localisation (EKF) + forward kinematics, with input validation and staleness.
 
-    - ``on_joint_state(stamp_ns, names, position, velocity)`` -> snapshot or None
-    - ``on_fix(stamp_ns, position_xyz, quat_xyzw, covariance_6x6=None, frame_id=None)`` -> decision
+    - ``on_joint_state(stamp_ns, names, position, velocity, received_ns=None, source=None)`` -> snapshot or None
+    - ``on_fix(stamp_ns, position_xyz, quat_xyzw, covariance_6x6=None, frame_id=None, now_ns=None)`` -> decision
     - ``check_stale(now_ns)`` -> True if stale (call it periodically with the node's clock)
     - ``snapshot()`` -> the newest snapshot, or None while stale or not initialised
     - ``status(rejected_before)`` -> level, message and counters for diagnostics
@@ -87,7 +93,9 @@ class Estimator:
         self.model = model
         self.params = params or EstimatorParams()
         self.fix_frames = tuple(fix_frames)     # odom = world, the inertial frame (CONTRIBUTING.md)
+        self._compensate_delay = compensate_delay
         self.ekf = BasePoseEKF(self.params, compensate_delay=compensate_delay)
+        self._max_future_ns = int(round(self.params.max_future_s * NS_PER_S))
         self.odometry = WheelOdometry(model.H, self.params.noise)
         self.joint_names: tuple[str, ...] = tuple(model.arm_joint_names) + tuple(model.wheel_joint_names)
         self._n_arm = len(model.arm_joint_names)
@@ -102,15 +110,22 @@ class Estimator:
         self._snapshot: EstimatorSnapshot | None = None
         self.stale_episodes = 0
         self.snapshots = 0              # snapshots produced so far
+        self._behind: tuple[object, int, int] | None = None  # (source, stamp, n) of the run of samples behind it
+        self.time_base_resets = 0
+        self.last_reset: str = ""
+        self.max_lead_ns: int | None = None  # largest stamp - received_ns of an accepted joint state
 
     # ---------------------------------------------------------------- joint states
     def on_joint_state(self, stamp_ns: int, names: Sequence[str], position: Sequence[float],
-                       velocity: Sequence[float], received_ns: int | None = None) -> EstimatorSnapshot | None:
+                       velocity: Sequence[float], received_ns: int | None = None,
+                       source: object = None) -> EstimatorSnapshot | None:
         """Validate, predict the base pose with the wheel odometry, run FK.
 
         ``received_ns``: the arrival time on the clock later given to ``check_stale`` (the
-        node's clock; default the stamp). Returns the snapshot for ``stamp_ns``, or None if the
-        sample was rejected or the estimator is stale / not yet initialised.
+        node's clock; default the stamp, and then no ``future`` check). ``source``: who
+        published it (the node passes the publisher's gid), for the time-base reset. Returns
+        the snapshot for ``stamp_ns``, or None if the sample was rejected or the estimator is
+        stale / not yet initialised.
         """
         stamp_ns = int(stamp_ns)
         idx = self._joint_index(tuple(names))
@@ -122,8 +137,17 @@ class Estimator:
             return self._reject(Rejection.LENGTHS)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
             return self._reject(Rejection.NON_FINITE)
+        if received_ns is not None and stamp_ns - int(received_ns) > self._max_future_ns:
+            return self._reject(Rejection.FUTURE)
         if self._last_js_ns is not None and stamp_ns <= self._last_js_ns:
-            return self._reject(Rejection.STAMP)
+            if not self._time_base_jumped(stamp_ns, source):
+                return self._reject(Rejection.STAMP)
+            self._restart(f"joint_states stamped {(self._last_js_ns - stamp_ns) / NS_PER_S:.3f} s before the "
+                          f"newest accepted one, {self.params.reset_after_backwards} in a row: new time base")
+        self._behind = None
+        if received_ns is not None:
+            lead = stamp_ns - int(received_ns)
+            self.max_lead_ns = lead if self.max_lead_ns is None else max(self.max_lead_ns, lead)
         pos, vel = pos[idx], vel[idx]
         q, qdot = pos[:self._n_arm], vel[:self._n_arm]
         wheel_angle, omega = pos[self._n_arm:], vel[self._n_arm:]
@@ -152,6 +176,25 @@ class Estimator:
         self.snapshots += 1
         return self._snapshot
 
+    def _time_base_jumped(self, stamp_ns: int, source: object) -> bool:
+        """Another joint state behind the newest accepted one: has the time base jumped back?
+
+        Yes once ``reset_after_backwards`` of them came in a row from one source, each after
+        the one before (a stream on its own clock), with no in-order sample in between.
+        """
+        run = self._behind
+        n = run[2] + 1 if run is not None and run[0] == source and stamp_ns > run[1] else 1
+        self._behind = (source, stamp_ns, n)
+        return n >= self.params.reset_after_backwards
+
+    def _restart(self, why: str) -> None:
+        """Forget the filter and the stream's history (the next fix re-initialises the pose)."""
+        self.ekf = BasePoseEKF(self.params, compensate_delay=self._compensate_delay)
+        self._last_js_ns = self._last_js_received_ns = self._last_fix_ns = None
+        self._snapshot = None
+        self.time_base_resets += 1
+        self.last_reset = why
+
     def _joint_index(self, names: tuple[str, ...]) -> np.ndarray | str:
         """Permutation taking the message's order to ``joint_names``, or a rejection reason."""
         if names in self._index_cache:
@@ -170,8 +213,13 @@ class Estimator:
 
     # ---------------------------------------------------------------- pose fixes
     def on_fix(self, stamp_ns: int, position_xyz: Sequence[float], quat_xyzw: Sequence[float],
-               covariance_6x6: Sequence[float] | None = None, frame_id: str | None = None) -> str:
+               covariance_6x6: Sequence[float] | None = None, frame_id: str | None = None,
+               now_ns: int | None = None) -> str:
         """A pose fix (geometry_msgs/PoseWithCovariance's fields): returns what became of it.
+
+        ``now_ns``: the node's clock (as ``received_ns`` of the joint states); a fix stamped
+        more than ``max_future_s`` after it is refused (``rejected: future``): it would wait
+        in the filter for ever and hide the fixes' silence from the staleness check.
 
         The yaw is the heading of the fix's rotation (atan2 of its first column); the
         covariance used is the (x, y, yaw) block of the 6x6 one (ROS order x, y, z, rx, ry,
@@ -188,6 +236,9 @@ class Estimator:
         if np.linalg.norm(quat) < 1e-9:
             self.rejections[Rejection.FIX_QUATERNION] += 1
             return "rejected: quaternion"
+        if now_ns is not None and int(stamp_ns) - int(now_ns) > self._max_future_ns:
+            self.rejections[Rejection.FIX_FUTURE] += 1
+            return "rejected: future"
         R = rot_from_quat(quat)
         z = np.array([p[0], p[1], math.atan2(R[1, 0], R[0, 0])])
         R_fix = self._fix_covariance(covariance_6x6)
@@ -294,7 +345,12 @@ class Estimator:
             "last_fix_mahalanobis_d2": f"{self.ekf.last_fix_d2:.3f}",
             "gate_d2": f"{self.ekf.gate_d2:.3f}",
             "stale_episodes": str(self.stale_episodes),
+            "time_base_resets": str(self.time_base_resets),
         }
+        if self.last_reset:
+            values["last_reset"] = self.last_reset
+        if self.max_lead_ns is not None:
+            values["joint_states_max_lead_s"] = f"{self.max_lead_ns / NS_PER_S:.4f}"
         rejected = dict(self.rejections)
         if counts[FixDecision.REJECTED]:
             rejected[Rejection.FIX_GATED] = counts[FixDecision.REJECTED]

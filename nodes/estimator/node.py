@@ -8,7 +8,9 @@ Inputs: ``joint_states`` (every sample, in order: a blocking FIFO), ``base_pose_
 that joint state's stamp: ``robot_state`` first (the planner's input), then ``odom``,
 ``ee_pose`` and ``tf``; ``tf_static`` once (latched). Diagnostics ``<instance>: estimator``
 (WARN while starting, ERROR while stale); events ``stale <reasons>`` and ``fresh`` when the
-state, once published, stops and resumes.
+state, once published, stops and resumes, ``reset <why>`` when the joint states' time base
+jumped back and the filter restarted. Joint states and fixes stamped more than
+``max_future_s`` ahead of the node's clock are refused by the runtime (``stamp_future``).
 
 Which fixes a snapshot includes: those the plant published before the joint state (by the
 attachments' source timestamps, the publisher's wall clock), whatever the batching of this
@@ -53,9 +55,13 @@ class EstimatorNode(Node):
         self.out_ee = self.publish("ee_pose")
         self.out_tf = self.publish("tf") if p.publish_tf else None
         self.out_tf_static = self.publish("tf_static")
-        # inputs: fixes may come out of order (the EKF sorts them): no stamp check
-        self.fixes = self.subscribe("base_pose_fix", depth=64, check_stamps=False, wake=False)
-        self.subscribe("joint_states", depth=512, overflow="block", on_message=self.on_joint_state)
+        # inputs: fixes may come out of order (the EKF sorts them): no stamp-order check. Both
+        # refuse stamps ahead of the clock (stamp_future) so that none enters the per-publisher
+        # stamp memory; the core checks the same again (it is also used without the runtime).
+        self.fixes = self.subscribe("base_pose_fix", depth=64, check_stamps=False, wake=False,
+                                    max_future_s=p.max_future_s)
+        self.subscribe("joint_states", depth=512, overflow="block", on_message=self.on_joint_state,
+                       max_future_s=p.max_future_s)
         self.subscribe("robot_description", depth=2, on_message=self.on_robot_description)
         self.every(p.stale_check_period_s, self.on_tick)
         self.every(self.ctx.diagnostics_period_s, self.on_report, wall=True)
@@ -65,6 +71,7 @@ class EstimatorNode(Node):
         self._was_stale: bool | None = None
         self._stale_announced = False
         self._status_level = diag.OK
+        self._resets_announced = 0
 
     def on_start(self) -> None:
         self.out_tf_static.put(messages.tf_static(self.tree, self.now_ns() or 0))
@@ -74,7 +81,7 @@ class EstimatorNode(Node):
     def on_joint_state(self, rx: Received) -> None:
         self._fuse_fixes_published_before(rx.source_timestamp_ns)
         now = self.now_ns()
-        snap = self.core.on_joint_state(*messages.joint_state_fields(rx.msg), received_ns=now)
+        snap = self.core.on_joint_state(*messages.joint_state_fields(rx.msg), received_ns=now, source=rx.gid)
         if snap is not None:
             self.out_state.put(messages.robot_state(snap))
             self._latency_ns.append(time.time_ns() - rx.receive_ns)
@@ -97,7 +104,7 @@ class EstimatorNode(Node):
         keep = collections.deque(maxlen=_MAX_PENDING_FIXES)
         for fx in self._pending_fixes:
             if fx.source_timestamp_ns <= source_timestamp_ns:
-                self.core.on_fix(**messages.fix_fields(fx.msg))
+                self.core.on_fix(**messages.fix_fields(fx.msg), now_ns=self.now_ns())
             else:
                 keep.append(fx)
         self._pending_fixes = keep
@@ -109,6 +116,9 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ reporting
     def _after_input(self) -> None:
+        if self.core.time_base_resets != self._resets_announced:
+            self._resets_announced = self.core.time_base_resets
+            self.emit_event("reset", self.core.last_reset)
         stale = self.core.stale
         if stale != self._was_stale:
             if stale and self.core.snapshots:          # not while starting: only once it has published

@@ -73,6 +73,19 @@ class EstimatorParams:
     - ``max_odom_gap_s``: two joint states further apart than this are not integrated
       across (the motion in the gap is unknown): the base pose is re-initialised by the
       next fix.
+    - ``max_future_s``: a joint state or fix stamped more than this ahead of the node's clock
+      is refused as ``future`` (by the runtime as ``stamp_future``, and by the core): one such
+      sample, once accepted, would make every real one after it "not after the previous
+      one". The clock is the wall clock in realtime (the plant stamps with its wall-anchored
+      simulation time: a lead of ~0 on one host; the margin is for clock offsets between
+      hosts), the ``clock`` topic in lockstep (the plant publishes an instant's clock before
+      its measurements and the runtime pulls every waiting clock sample before checking:
+      a lead of 0). The largest lead seen is on diagnostics (``joint_states_max_lead_s``).
+    - ``reset_after_backwards``: that many joint states in a row stamped before the newest
+      accepted one, yet in order among themselves and from one publisher, mean the time base
+      jumped back (a restarted lockstep plant starts at 0, a rewound log): the filter restarts
+      on the new time base (``time_base_resets``, event ``reset``) instead of refusing the
+      stream for good. A single late or rogue sample is refused as before.
     - ``variant``: the robot model (``mmpc.model.variants``), the plant's.
     - ``publish_tf``: publish ``tf`` at every snapshot (``tf_static`` is published anyway).
     - ``stale_check_period_s``: how often the node re-checks staleness on its clock.
@@ -86,6 +99,8 @@ class EstimatorParams:
     joint_states_timeout_s: float = 0.5
     fix_timeout_s: float = 1.0
     max_odom_gap_s: float = 0.5
+    max_future_s: float = 0.5
+    reset_after_backwards: int = 5
     variant: str = DEFAULT_VARIANT
     publish_tf: bool = True
     stale_check_period_s: float = 0.05
@@ -99,7 +114,10 @@ class EstimatorParams:
             raise ConfigError(f"EstimatorParams.gate_probability: expected in (0.5, 1), got {self.gate_probability}")
         if int(self.reset_after_rejections) < 1:
             raise ConfigError(f"EstimatorParams.reset_after_rejections: expected >= 1, got {self.reset_after_rejections}")
-        for name in ("history_s", "joint_states_timeout_s", "fix_timeout_s", "max_odom_gap_s", "stale_check_period_s"):
+        if int(self.reset_after_backwards) < 2:
+            raise ConfigError(f"EstimatorParams.reset_after_backwards: expected >= 2, got {self.reset_after_backwards}")
+        for name in ("history_s", "joint_states_timeout_s", "fix_timeout_s", "max_odom_gap_s", "max_future_s",
+                     "stale_check_period_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ConfigError(f"EstimatorParams.{name}: expected a finite number of seconds > 0, got {v!r}")

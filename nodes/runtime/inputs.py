@@ -2,21 +2,30 @@
 
 A sample is accepted as a :class:`Received` or rejected with one of :data:`REASONS`, in this
 order: not a put, wrong encoding (type), bad attachment, undecodable CDR, NaN/inf in a float
-field, duplicate sequence number, data stamp going backwards. Sequence gaps are counted as
-loss (the sample itself is accepted). See msgs/README.md, "What a node does with a bad sample".
+field, duplicate sequence number, data stamp ahead of the node's clock (only where the
+subscription asks for it: ``max_future_s``), data stamp going backwards. Sequence gaps are
+counted as loss (the sample itself is accepted).
+
+A stamp refused as ``stamp_future`` is not remembered, so one sample stamped far ahead cannot
+make its publisher's later samples look ``stamp_backwards``. The future check is opt-in
+because only the node knows which topics share its clock's time base: in lockstep, a
+``reference`` a user publishes may well be stamped with the wall clock.
+See msgs/README.md, "What a node does with a bad sample".
 """
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 from mmpc.errors import MessageError
 from mmpc.msgs import codec
 
 #: Why a sample was dropped.
-REASONS = ("not_put", "wrong_type", "bad_attachment", "undecodable", "non_finite", "duplicate", "stamp_backwards")
+REASONS = ("not_put", "wrong_type", "bad_attachment", "undecodable", "non_finite", "duplicate", "stamp_future",
+           "stamp_backwards")
 
 
 @dataclass(slots=True)
@@ -68,7 +77,15 @@ class LossTracker:
 class TopicChecker:
     """Checks every sample of one subscription and counts what it drops."""
 
-    def __init__(self, topic_name: str, typename: str, *, check_stamps: bool = True) -> None:
+    def __init__(self, topic_name: str, typename: str, *, check_stamps: bool = True,
+                 max_future_s: float | None = None, now_ns: Callable[[], int | None] | None = None) -> None:
+        """``max_future_s`` with ``now_ns`` (the node's clock; None while unknown): refuse a
+        sample whose own data stamp (header or clock; not the attachment's fallback, which is on
+        the publisher's wall clock) is further than that ahead of ``now_ns()``."""
+        if (max_future_s is None) != (now_ns is None):
+            raise ValueError("TopicChecker: give both max_future_s and now_ns, or neither")
+        if max_future_s is not None and not (math.isfinite(max_future_s) and max_future_s >= 0.0):
+            raise ValueError(f"TopicChecker: max_future_s must be a finite number >= 0, got {max_future_s!r}")
         self.topic_name = topic_name
         self.typename = typename
         self.encoding = codec.encoding_for(typename)
@@ -79,6 +96,9 @@ class TopicChecker:
         self.last_problem: str | None = None  # one line about the latest drop or loss
         self.problems = 0  # drops and gap events except duplicates (what diagnostics warn about)
         self._last_stamp: dict[bytes, int] = {}
+        self.max_future_s = max_future_s
+        self._max_future_ns = None if max_future_s is None else int(round(max_future_s * 1e9))
+        self._now_ns = now_ns
 
     def check(self, payload: bytes, encoding: str, attachment: bytes | None, key: str,
               *, is_put: bool = True) -> Received | Rejection:
@@ -105,8 +125,13 @@ class TopicChecker:
         bad = codec.find_non_finite(msg)
         if bad:
             return self._reject("non_finite", f"{bad}")
-        stamp = codec.stamp_ns_of(msg)
-        stamp = att.source_timestamp_ns if stamp is None else stamp
+        data_stamp = codec.stamp_ns_of(msg)
+        stamp = att.source_timestamp_ns if data_stamp is None else data_stamp
+        if self._now_ns is not None and data_stamp is not None:
+            now = self._now_ns()
+            if now is not None and data_stamp - now > self._max_future_ns:
+                return self._reject("stamp_future", f"stamp {data_stamp} ns is {(data_stamp - now) * 1e-9:.3f} s ahead "
+                                    f"of this node's clock (> {self.max_future_s} s) from {att.gid.hex()[:8]}")
         if self.check_stamps:
             last = self._last_stamp.get(att.gid)
             if last is not None and stamp < last:

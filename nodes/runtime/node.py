@@ -132,6 +132,7 @@ class Node:
         self._events: Outbox | None = None
         self._diagnostics: Outbox | None = None
         self._wake = threading.Event()  # rung by every subscription with wake=True
+        self._clock_inbox: Inbox | None = None  # lockstep: the `clock` subscription of make_clock()
         parent = os.environ.get("MMPC_PARENT_PID", "")
         self._parent_pid = int(parent) if parent.isdigit() else None
         self._last_parent_check = 0.0
@@ -151,23 +152,28 @@ class Node:
         to own the clock (the plant)."""
         if self.ctx.timing == "lockstep":
             sim = SimClock()
-            self.subscribe("clock", depth=4, on_message=lambda rx: sim.observe(rx.stamp_ns))
+            self._clock_inbox = self.subscribe("clock", depth=4, on_message=lambda rx: sim.observe(rx.stamp_ns))
             return sim
         return WallClock()
 
     # ------------------------------------------------------------------ declarations
     def subscribe(self, topic: str, *, depth: int = 16, overflow: Overflow = "drop_oldest",
                   on_message: Callable[[Received], Any] | None = None, check_stamps: bool = True,
-                  wake: bool = True) -> Inbox:
+                  wake: bool = True, max_future_s: float | None = None) -> Inbox:
         """Subscribe to a topic of the table.
 
         With ``on_message`` the loop calls it for each accepted sample; without, the node pulls
         (``inbox.latest()``, ``inbox.drain()``, ``inbox.try_recv()``) when it wants to.
         ``wake=False``: arrivals do not wake the loop (high-rate streams pulled by a timer,
         e.g. a logger; they wait at most ``poll_s``).
+        ``max_future_s``: refuse samples whose data stamp is further than that ahead of the
+        node's clock (``stamp_future``; not while the clock is unknown), for topics stamped on
+        the node's time base (the plant's measurements): such a stamp would otherwise become
+        its publisher's "last stamp" and every real sample after it ``stamp_backwards``.
         """
         inbox = Inbox(self._session(), topic, self.robot, depth=depth, overflow=overflow, check_stamps=check_stamps,
-                      wake=self._wake if wake else None)
+                      wake=self._wake if wake else None, max_future_s=max_future_s,
+                      now_ns=None if max_future_s is None else self._clock_now_for_checks)
         self._inboxes.append(inbox)
         if on_message is not None:
             self._handlers.append((inbox, on_message))
@@ -188,6 +194,15 @@ class Node:
     # ------------------------------------------------------------------ services
     def now_ns(self) -> int | None:
         """The node's current time (None in lockstep before the first ``clock`` sample)."""
+        return self.clock.now_ns()
+
+    def _clock_now_for_checks(self) -> int | None:
+        """``now_ns()`` after every ``clock`` sample waiting (lockstep): a publisher sends an
+        instant's clock before its measurements, but the loop may pull a batch of measurements
+        after it last pulled the clock; compared with that older clock they would look ahead."""
+        if self._clock_inbox is not None and isinstance(self.clock, SimClock):
+            for rx in self._clock_inbox.drain():
+                self.clock.observe(rx.stamp_ns)
         return self.clock.now_ns()
 
     def emit_event(self, event: str, detail: str = "") -> None:

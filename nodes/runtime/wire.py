@@ -114,7 +114,8 @@ class Inbox:
     def __init__(self, session: zenoh.Session, topic: str | Topic, robot: str, *, depth: int = 16,
                  overflow: Overflow = "drop_oldest", check_stamps: bool = True,
                  on_reject: Callable[[Rejection], None] | None = None,
-                 wake: threading.Event | None = None) -> None:
+                 wake: threading.Event | None = None, max_future_s: float | None = None,
+                 now_ns: Callable[[], int | None] | None = None) -> None:
         if depth < 1:
             raise ValueError(f"depth must be >= 1, got {depth}")
         if overflow not in ("drop_oldest", "block"):
@@ -122,7 +123,8 @@ class Inbox:
         self.topic = as_topic(topic)
         self.key = self.topic.key(robot)
         self.depth, self.overflow = depth, overflow
-        self.checker = TopicChecker(self.topic.name, self.topic.type, check_stamps=check_stamps)
+        self.checker = TopicChecker(self.topic.name, self.topic.type, check_stamps=check_stamps,
+                                    max_future_s=max_future_s, now_ns=now_ns)
         self.on_reject = on_reject
         channel = zenoh.handlers.FifoChannel(depth) if overflow == "block" else zenoh.handlers.RingChannel(depth)
         self._sub = session.declare_subscriber(self.key, channel)
