@@ -1,4 +1,4 @@
-"""The prediction model f_mm (eq. 12, corrected) against the exact motion of the robot."""
+"""The prediction model f_mm (eq. 11, corrected) against the exact motion of the robot."""
 import math
 
 import numpy as np

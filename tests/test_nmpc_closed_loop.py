@@ -70,7 +70,7 @@ def test_scenario_converges_within_180_s(nmpc, scenarios, number):
     assert r.max_u_violation <= 1e-9                  # every command the plant saw is in U
     assert r.max_joint_violation_rad <= 1e-9          # joints within their limits at the plant
     assert r.max_box_violation_m <= 1e-4              # the ee never leaves its box by > 0.1 mm
-    # the singularity constraint (14e) holds at the plant too, up to the model's one-step error
+    # the singularity constraint (15e) holds at the plant too, up to the model's one-step error
     assert s["min_manipulability"] >= 0.9 * nmpc.config.eps_manipulability
 
 

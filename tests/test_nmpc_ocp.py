@@ -1,4 +1,4 @@
-"""The OCP of eq. (14): its pieces against independent computations (numpy, pinocchio, finite
+"""The OCP of eq. (15): its pieces against independent computations (numpy, pinocchio, finite
 differences), the compiled stage functions against the symbolic ones, and the box margin
 against the Euler model's measured one-step error."""
 from __future__ import annotations
@@ -38,7 +38,7 @@ def random_w(ocp, rng):
 
 
 def test_singularity_function_is_det_JJt(robot, ocp):
-    """The LDL form of det(J J^T) equals numpy's det of pinocchio's 6x7 Jacobian (eq. 14e corrected)."""
+    """The LDL form of det(J J^T) equals numpy's det of pinocchio's 6x7 Jacobian (eq. 15e corrected)."""
     rng = np.random.default_rng(1)
     for _ in range(50):
         q = rng.uniform(ocp.q_lower, ocp.q_upper)
@@ -51,7 +51,7 @@ def test_singularity_function_is_det_JJt(robot, ocp):
 
 
 def test_objective_equals_eq16(ocp):
-    """f(w; p) against eq. (16) with eq. (15) written out in numpy."""
+    """f(w; p) against eq. (13) with eq. (14) written out in numpy."""
     rng = np.random.default_rng(2)
     w = random_w(ocp, rng)
     p_ref, R_ref = np.array([0.1, -0.2, 0.5]), rot_zyx(0.3, -1.1, 2.0)
@@ -97,7 +97,7 @@ def test_constraints_in_stage_order_with_the_model(ocp):
 
 
 def test_variable_bounds(ocp):
-    """(14c) joint limits and the backed-off box on stages 1..N, (14d) joint speeds, x_0 free until set."""
+    """(15c) joint limits and the backed-off box on stages 1..N, (15d) joint speeds, x_0 free until set."""
     cfg = ocp.config
     x0, x1, u0 = ocp.x_slice(0), ocp.x_slice(1), ocp.u_slice(0)
     assert np.all(np.isinf(ocp.lbw[x0]))

@@ -240,7 +240,7 @@ def test_errors_are_those_of_section_4_at_the_measured_state():
     assert out.position_error_m == pytest.approx(np.linalg.norm(s.p_world_ee - [0, 0, 0.5]))
     assert out.orientation_error == pytest.approx(3.0 - np.trace(R @ rot_z(math.pi).T))
     assert out.orientation_error == pytest.approx(4.0, abs=1e-6)  # scenario 1 starts a half turn away
-    # eq. (15)'s 9-vector error: |E^theta|^2 = 2 E^theta (E^theta of eq. 17)
+    # eq. (14)'s 9-vector error: |E^theta|^2 = 2 E^theta (E^theta of eq. 16)
     assert stage_cost(s.p_world_ee, R, core.goal, Q_p=0.0, Q_theta=1.0) == pytest.approx(2 * out.orientation_error)
 
 

@@ -2,7 +2,7 @@
 
 What is checked, each against facts computed here independently of the planner:
 - a state and a reference give one command answering that state (its state stamp), inside U,
-  that lowers the tracking cost of eq. (16) when applied through the exact kinematics
+  that lowers the tracking cost of eq. (13) when applied through the exact kinematics
   (forward kinematics of the integrated configuration, not the NMPC's Euler model), and its
   solver statistics and predicted path;
 - lockstep: only snapshots at the control instants are acted on, ``now`` is the ``clock``;

@@ -5,7 +5,7 @@ Figures (PNG, every run overlaid, one colour a run):
 - ``ee_path.png`` (Fig. 3): the end-effector's path from ``ground_truth/ee_pose``, its three
   projections (x-y, x-z, y-z) on top and the 3D path below; start o, reference *.
 - ``position_error.png`` (Fig. 4): |p_world_ee - p_ref| over time, m.
-- ``orientation_error.png`` (Fig. 5): E^theta = 3 - tr(R R_r^T) over time, eq. (17).
+- ``orientation_error.png`` (Fig. 5): E^theta = 3 - tr(R R_r^T) over time, eq. (16).
 - ``solve_time.png``: the planner's solve time per period over time, and its histogram.
 
 Table (``summary.md`` and ``summary.json``), one row a run:
@@ -64,7 +64,7 @@ TOPIC_DIAG = topics.topic("diagnostics").ros_name
 PLANT_CONSTRAINTS_STATUS = ": constraints"  # status name suffix of mmpc.plant.node's constraint report
 
 POS_TOL_M = 1e-3  # the paper's convergence thresholds (Table 1 runs), on the plant's ground truth
-ORI_TOL = 1e-5  # E^theta, eq. (17), dimensionless (about 0.18 degrees)
+ORI_TOL = 1e-5  # E^theta, eq. (16), dimensionless (about 0.18 degrees)
 LIMIT_TOL = 1e-3  # rad (position) and rad/s (speed) beyond a URDF limit before it counts
 
 
@@ -153,7 +153,7 @@ class RunLog:
 
     @property
     def orientation_error(self) -> np.ndarray:
-        """E^theta per sample, eq. (17)."""
+        """E^theta per sample, eq. (16)."""
         return np.array([orientation_error_metric(R, Rr) if np.isfinite(Rr).all() else np.nan
                          for R, Rr in zip(self.R_world_ee, self.R_ref)])
 
@@ -480,7 +480,7 @@ def write_report(paths: list[Path], out: Path, pos_tol_m: float = POS_TOL_M, ori
         _plot_over_time(runs, lambda r: r.position_error_m, "position error [m]",
                         "end-effector position error |p - p_ref|", out / "position_error.png"),
         _plot_over_time(runs, lambda r: r.orientation_error, r"$E^\theta = 3 - \mathrm{tr}(R R_r^\top)$",
-                        "end-effector orientation error, eq. (17)", out / "orientation_error.png"),
+                        "end-effector orientation error, eq. (16)", out / "orientation_error.png"),
         plot_solve_times(runs, out),
     ]
     md, js = out / "summary.md", out / "summary.json"

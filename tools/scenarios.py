@@ -22,7 +22,7 @@ which also writes the figures and its own summary into DIR, so the table and the
 agree. The paper's row (61 / 130 / 23.9 ms, all eight converged) is printed beneath.
 
 "converged" is the report's: at the end of the run the plant's true end-effector error is
-within ``--pos-tol-m`` (1 mm) and ``--ori-tol`` (E^theta 1e-5, eq. 17), the paper's thresholds;
+within ``--pos-tol-m`` (1 mm) and ``--ori-tol`` (E^theta 1e-5, eq. 16), the paper's thresholds;
 the settling time is the first time after which every ground-truth sample stays within both.
 The planner decides on its own feedback (the estimator's), which is why the launch files make
 its thresholds tighter (see launch_configs/common.yaml).
@@ -55,7 +55,7 @@ SCENARIO_IDS = tuple(range(1, 9))
 DEFAULT_OUT = Path("runs/scenarios")
 DEFAULT_TIME_LIMIT_S = 180.0  # simulated: the "converged within 180 s"
 POS_TOL_M = 1e-3  # the paper's convergence thresholds, on the plant's ground truth
-ORI_TOL = 1e-5  # E^theta, eq. (17)
+ORI_TOL = 1e-5  # E^theta, eq. (16)
 _STOP_GRACE_S = 60.0  # after Ctrl-C, how long the launcher may take to stop its nodes
 
 
@@ -366,7 +366,7 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
     lines = [fmt(_HEAD), "|" + "|".join("-" * (w + 2) for w in width) + "|", *map(fmt, rows)]
     done = [r for r in results if r.summary]
     lines += ["", f"{sum(r.converged for r in results)} of {len(results)} converged: at the end of the run the plant's "
-              f"true end-effector error is within {pos_tol_m * 1e3:g} mm and E^theta <= {ori_tol:g} (eq. 17); "
+              f"true end-effector error is within {pos_tol_m * 1e3:g} mm and E^theta <= {ori_tol:g} (eq. 16); "
               "settling: simulated time after which it stays within both. Solve times: the planner's "
               "solver_stats (the paper: CasADi + IPOPT on a Core i7 2.1 GHz). Violations: the plant's count of "
               "entries into violation of a constraint (joint positions and speeds, wheel speeds, end-effector box, "

@@ -21,6 +21,6 @@ float64[7] qdot
 # End-effector (ee_link) position in odom, m.
 float64[3] p_world_ee
 
-# End-effector orientation R = R_world_ee as the paper's 9-vector theta = f(R), eq. (3):
+# End-effector orientation R = R_world_ee as the paper's 9-vector theta = f(R), eq. (4):
 # the three columns of R stacked, [R00 R10 R20 R01 R11 R21 R02 R12 R22]; dimensionless.
 float64[9] theta_world_ee

@@ -21,14 +21,14 @@ int32 iterations
 # Wall-clock duration of the solve, s.
 float64 solve_time_s
 
-# Optimal cost of eq. (16) at the returned solution, dimensionless; -1 when the solve gave no
+# Optimal cost of eq. (13) at the returned solution, dimensionless; -1 when the solve gave no
 # solution (a fallback command: every float on the wire is finite, receivers drop NaN).
 float64 cost
 
 # |p_world_ee - p_ref| at the state the solve started from, m.
 float64 position_error_m
 
-# E^theta = 3 - tr(R R_r^T) at the state the solve started from, eq. (17); dimensionless,
+# E^theta = 3 - tr(R R_r^T) at the state the solve started from, eq. (16); dimensionless,
 # in [0, 4].
 float64 orientation_error
 

@@ -6,7 +6,7 @@ localization algorithm and the forward kinematics of the arm". Here:
 - localisation: ``BasePoseEKF`` (mmpc.estimator.ekf), predicting with the wheel odometry of
   each joint state and correcting with the (late, slower) pose fixes;
 - forward kinematics: ``RobotModel.fk_world_ee`` of the estimated base pose and the
-  measured q, R_E^I = R_b^I R_E^b (eq. 17's note), p_world_ee likewise.
+  measured q, R_E^I = R_b^I R_E^b (eq. 15's note), p_world_ee likewise.
 
 Every valid joint state yields a snapshot stamped with exactly that joint state's stamp
 (the planner's command echoes it as ``state_stamp``). Invalid input is dropped and counted by
@@ -74,7 +74,7 @@ class EstimatorSnapshot:
 
     @property
     def theta_world_ee(self) -> np.ndarray:
-        """f(R_world_ee), eq. (3): the columns stacked."""
+        """f(R_world_ee), eq. (4): the columns stacked."""
         return vec9(self.R_world_ee)
 
 

@@ -1,5 +1,5 @@
 """Pose utilities: elementary rotations, Z-Y-X Euler angles, the paper's 9-vector f(R)
-(eq. 3), projection onto SO(3), the orientation metric of eq. (17), and quaternions for the
+(eq. 4), projection onto SO(3), the orientation metric of eq. (16), and quaternions for the
 wire (ROS order x, y, z, w). All numpy, all plain functions.
 
 Conventions
@@ -7,7 +7,7 @@ Conventions
   frame (``p_world = R_world_ee @ p_ee``).
 - Table 1's "Z-Y-X Euler angles" ``(a, b, c)`` are read as ``R = Rz(a) Ry(b) Rx(c)``
   (yaw about z, then pitch about the new y, then roll about the newest x).
-- ``theta = f(R)`` is the three COLUMNS of R stacked, ``[R[:,0], R[:,1], R[:,2]]`` (eq. 3);
+- ``theta = f(R)`` is the three COLUMNS of R stacked, ``[R[:,0], R[:,1], R[:,2]]`` (eq. 4);
   with numpy that is ``R.reshape(9, order="F")``.
 """
 from __future__ import annotations
@@ -71,7 +71,7 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def vec9(R: np.ndarray) -> np.ndarray:
-    """The paper's f(R), eq. (3): the three columns of R stacked into a 9-vector."""
+    """The paper's f(R), eq. (4): the three columns of R stacked into a 9-vector."""
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3):
         raise ModelError(f"vec9: expected a 3x3 matrix, got shape {R.shape}")
@@ -110,7 +110,7 @@ def is_rotation(R: np.ndarray, tol: float = 1e-9) -> bool:
 
 
 def orientation_error_metric(R: np.ndarray, R_ref: np.ndarray) -> float:
-    """E = 3 - tr(R R_ref^T), eq. (17): 0 when aligned, 4 at a half turn (= 2 (1 - cos angle)).
+    """E = 3 - tr(R R_ref^T), eq. (16): 0 when aligned, 4 at a half turn (= 2 (1 - cos angle)).
 
     Equals half the squared norm of the paper's 9-vector error f(I) - f(R^T R_ref).
     """

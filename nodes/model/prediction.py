@@ -1,33 +1,33 @@
-"""The NMPC's prediction model f_mm, eq. (12), in CasADi SX, with robot.md's corrections.
+"""The NMPC's prediction model f_mm, eq. (11), in CasADi SX, with robot.md's corrections.
 
 State (20) = ``PredictionState``: p_world_ee (3), theta = f(R_world_ee) (9, the columns of
-R_world_ee, eq. 3), q (7), yaw_rad (1). Control (10) = ``Control``: u = (u1, u2, u3) (forward
+R_world_ee, eq. 4), q (7), yaw_rad (1). Control (10) = ``Control``: u = (u1, u2, u3) (forward
 m/s, left m/s, yaw rate rad/s, in base_link, eq. 1) and qdot (7, rad/s).
 
-    x_{k+1} = x_k + tau J_mm(x_k) [u_k; qdot_k]                                  (12)
+    x_{k+1} = x_k + tau J_mm(x_k) [u_k; qdot_k]                                  (11)
 
 with, R_b = Rz(yaw) (eq. 1's R_b^I), (x_E, y_E, .) = p_base_ee(q) and R = R_world_ee from theta:
 
-    p_dot     = R_b [u1, u2, 0]^T + [psi; 0] u3 + R_b J_p(q) qdot,  psi = [R_b]_2x2 [-y_E, x_E]^T   (9)
-    theta_dot = -Theta_3(R) u3 + (I_3 (x) R_b) J_theta(q) qdot,      Theta_3 = [S([R]_i) e_z]_i  (11)
+    p_dot     = R_b [u1, u2, 0]^T + [psi; 0] u3 + R_b J_p(q) qdot,  psi = [R_b]_2x2 [-y_E, x_E]^T   (7)
+    theta_dot = -Theta_3(R) u3 + (I_3 (x) R_b) J_theta(q) qdot,      Theta_3 = [S([R]_i) e_z]_i  (10)
     q_dot     = qdot,      yaw_dot = u3                                                         (1)
 
 where J_a = [J_p; J_theta] = d[p_base_ee; f(R_base_ee)]/dq is the paper's analytical arm
 Jacobian (its arm model, J_a := dT/dq), taken symbolically from the URDF chain (mmpc.model.symbolic).
 Equation numbers follow robot.md and the project's briefs.
 
-What is kept: the state p, theta of eq. (12), the analytical 12x7 arm Jacobian J_a, the
-one-step explicit Euler discretisation of eq. (12), the base model of eq. (1), psi's form.
+What is kept: the state p, theta of eq. (11), the analytical 12x7 arm Jacobian J_a, the
+one-step explicit Euler discretisation of eq. (11), the base model of eq. (1), psi's form.
 What is corrected (robot.md, "Where the paper's equations need care"):
   2. J_a is expressed in the arm's base frame: its position rows are rotated by R_b and
      each of its three orientation column blocks by R_b (the paper stacks it unrotated).
-  3. the yaw-rate term of eq. (11) uses the columns of the end-effector's inertial rotation
+  3. the yaw-rate term of eq. (10) uses the columns of the end-effector's inertial rotation
      R = R_E^I (from the state theta), not R_b^I: d/dt [R]_i = S(e_z u3)[R]_i = -S([R]_i) e_z u3.
-  4. psi of eq. (9) uses the end-effector position relative to the base's centre of rotation,
+  4. psi of eq. (7) uses the end-effector position relative to the base's centre of rotation,
      in the base frame, arm mount offset included: (x_E, y_E) from p_base_ee(q) of the URDF.
   5. J_mm needs the base yaw, not among the paper's 19 states: it is CARRIED as a 20th state,
      integrated by eq. (1) (yaw_{k+1} = yaw_k + tau u3), so the state is 20 and the control 10.
-  (1. the manipulability det(J J^T) of eq. 14e uses the 6x7 geometric Jacobian: see symbolic.py.)
+  (1. the manipulability det(J J^T) of eq. 15e uses the 6x7 geometric Jacobian: see symbolic.py.)
 Not corrected, measured: 6. an Euler step of theta leaves SO(3) (drift O(tau^2), see the tests).
 """
 from __future__ import annotations
@@ -79,7 +79,7 @@ def _cat(parts) -> Any:
 class PredictionState:
     """Named view of the 20-state; works on numpy arrays and on CasADi SX/MX/DM vectors."""
     p_world_ee: Any          # (3,) m
-    theta: Any               # (9,) f(R_world_ee): columns of R_world_ee stacked (eq. 3)
+    theta: Any               # (9,) f(R_world_ee): columns of R_world_ee stacked (eq. 4)
     q: Any                   # (7,) rad
     yaw_rad: Any             # scalar, base yaw
 
@@ -99,7 +99,7 @@ class PredictionState:
     def R_world_ee(self) -> Any:
         """theta as a 3x3 matrix (columns), numpy or CasADi; not projected onto SO(3)."""
         if _is_casadi(self.theta):
-            return ca.reshape(self.theta, 3, 3)   # column-major: the inverse of f (eq. 3)
+            return ca.reshape(self.theta, 3, 3)   # column-major: the inverse of f (eq. 4)
         return mat_from_vec9(self.theta)
 
 
@@ -127,7 +127,7 @@ def rot_z_sx(yaw):
 
 
 class PredictionModel:
-    """f_mm of eq. (12) as CasADi Functions (see the module docstring for the equations).
+    """f_mm of eq. (11) as CasADi Functions (see the module docstring for the equations).
 
     Functions: ``J_mm_fn(x) -> 20x10``, ``f_cont_fn(x, w) -> x_dot = J_mm(x) w``,
     ``f_mm_fn(x, w, tau) -> x_next`` (one explicit Euler step, like the paper).
@@ -143,13 +143,13 @@ class PredictionModel:
         J_a = ca.jacobian(ca.vertcat(p_base_ee, ca.vec(R_base_ee)), s.q)  # 12x7, dT/dq, base frame
         R_b = rot_z_sx(s.yaw_rad)
         e_z = ca.DM([0, 0, 1])
-        psi = R_b[0:2, 0:2] @ ca.vertcat(-p_base_ee[1], p_base_ee[0])          # eq. (9), mount-aware
+        psi = R_b[0:2, 0:2] @ ca.vertcat(-p_base_ee[1], p_base_ee[0])          # eq. (7), mount-aware
         R = s.R_world_ee                                                       # R_E^I from the state
-        Theta_3 = ca.vertcat(*[skew_sx(R[:, i]) @ e_z for i in range(3)])      # eq. (11), 9x1
+        Theta_3 = ca.vertcat(*[skew_sx(R[:, i]) @ e_z for i in range(3)])      # eq. (10), 9x1
         J_mm = ca.SX.zeros(NX, NU)
         J_mm[0:3, 0:2] = R_b[:, 0:2]                                           # base translation
-        J_mm[0:2, 2] = psi                                                     # yaw moves the ee, eq. (9)
-        J_mm[3:12, 2] = -Theta_3                                               # yaw turns the ee, eq. (11)
+        J_mm[0:2, 2] = psi                                                     # yaw moves the ee, eq. (7)
+        J_mm[3:12, 2] = -Theta_3                                               # yaw turns the ee, eq. (10)
         J_mm[0:3, 3:10] = R_b @ J_a[0:3, :]                                    # correction 2
         for i in range(3):                                                     # correction 2, per column
             J_mm[3 + 3 * i:6 + 3 * i, 3:10] = R_b @ J_a[3 + 3 * i:6 + 3 * i, :]
@@ -172,7 +172,7 @@ def prediction_model(variant: str = DEFAULT_VARIANT) -> PredictionModel:
 
 
 def f_mm_fn(variant: str = DEFAULT_VARIANT) -> ca.Function:
-    """The casadi.Function (x, w, tau_s) -> x_next of eq. (12) for ``variant``."""
+    """The casadi.Function (x, w, tau_s) -> x_next of eq. (11) for ``variant``."""
     return prediction_model(variant).f_mm_fn
 
 

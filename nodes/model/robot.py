@@ -196,7 +196,7 @@ class RobotModel:
                                         pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).copy()
 
     def manipulability(self, q) -> float:
-        """det(J J^T) of the 6x7 geometric Jacobian (robot.md item 1: the intent of eq. 14e)."""
+        """det(J J^T) of the 6x7 geometric Jacobian (robot.md item 1: the intent of eq. 15e)."""
         J = self.jacobian_base(q)
         return float(np.linalg.det(J @ J.T))
 

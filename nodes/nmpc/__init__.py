@@ -1,10 +1,10 @@
-"""mmpc.nmpc: the NMPC of eq. (14) as a pure library (no transport).
+"""mmpc.nmpc: the NMPC of eq. (15) as a pure library (no transport).
 
     from mmpc.nmpc import Nmpc, NmpcConfig, MeasuredState
     nmpc = Nmpc(robot, NmpcConfig(backend="rti"))     # or "ipopt", the paper's solver
     result = nmpc.solve(MeasuredState(base_pose, q, p_world_ee, R_world_ee), (p_ref, R_ref))
 
-Modules: ``config`` (NmpcConfig), ``ocp`` (the problem, eq. 14-16), ``backends`` (IPOPT and
+Modules: ``config`` (NmpcConfig), ``ocp`` (the problem, eqs. 13-15), ``backends`` (IPOPT and
 the real-time iteration on HPIPM), ``codegen`` (compile-once cache), ``half_turn`` (the
 first guess for references a half turn away), ``controller`` (Nmpc: warm start, fallbacks,
 the U check), ``closed_loop`` (the in-process kinematic plant and scenario runner).

@@ -6,10 +6,10 @@ Hessian of the Lagrangian, warm started from the shifted previous solution (prim
 ``RtiBackend`` is a Gauss-Newton SQP in the real-time iteration form (Diehl et al. 2005):
 each iteration linearises the constraints at the current iterate and solves one convex QP
 with HPIPM (Riccati-based, it uses the stage structure of multiple shooting). The objective
-(16) is a sum of squares of residuals affine in w, so its Hessian, the Gauss-Newton matrix,
+(13) is a sum of squares of residuals affine in w, so its Hessian, the Gauss-Newton matrix,
 is constant for a given reference; the second derivatives of the dynamics and of
 det(J J^T), where most of an exact-Hessian solve goes, are never formed. The stage functions
-(the model of eq. 12 and the singularity function) are compiled to C once (cached on disk)
+(the model of eq. 11 and the singularity function) are compiled to C once (cached on disk)
 and called from a CasADi MX function that assembles g and its Jacobian: one call for the
 linearisation, one for the QP. ``rti_iterations = 1`` is the real-time iteration; more
 iterations (until the step is below ``rti_step_tol``) converge, from a warm start, to the same

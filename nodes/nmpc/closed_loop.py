@@ -73,7 +73,7 @@ class ClosedLoopResult:
     tau_s: float
     t_s: np.ndarray                    # (K,) time of each measurement
     position_error_m: np.ndarray       # (K,)
-    orientation_error: np.ndarray      # (K,) E^theta, eq. (17)
+    orientation_error: np.ndarray      # (K,) E^theta, eq. (16)
     p_world_ee: np.ndarray             # (K, 3)
     manipulability: np.ndarray         # (K,) det(J J^T) at the plant
     solve_time_s: np.ndarray           # (K-1,) per solve, wall time

@@ -28,11 +28,11 @@ Weight = float | tuple[float, ...]
 
 @dataclass(frozen=True)
 class NmpcConfig:
-    """The OCP of eq. (14) and how it is solved. Defaults reproduce Section 4 of the paper.
+    """The OCP of eq. (15) and how it is solved. Defaults reproduce Section 4 of the paper.
 
-    Problem (eq. 14-16):
+    Problem (eqs. 13-15):
       tau_s, horizon                 sampling time and N
-      Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (16); scalar or diagonal
+      Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (13); scalar or diagonal
       ee_box_lower_m/upper_m         the end-effector box of X (world frame)
       ee_box_margin_m                the box is backed off by this on predicted stages: the
                                      worst one-step error of the Euler model at the speed
@@ -40,7 +40,7 @@ class NmpcConfig:
                                      predicted position inside the tightened box lands inside
                                      the real box at the plant
       eps_manipulability             threshold of the singularity constraint det(J J^T) >= eps
-                                     (eq. 14e, with the 6x7 geometric Jacobian); see README
+                                     (eq. 15e, with the 6x7 geometric Jacobian); see README
       singularity_form               "det": det(J J^T) >= eps (the paper's form), "log_det":
                                      log det(J J^T) >= log eps (same set, better scaled)
     Solution:
@@ -137,7 +137,7 @@ class NmpcConfig:
             raise ConfigError(f"NmpcConfig '{name}': expected a scalar or {n} finite numbers, got {v!r}")
         return d
 
-    # weights as diagonals (eq. 16)
+    # weights as diagonals (eq. 13)
     @property
     def Q_p_diag(self) -> np.ndarray:
         return self._diag("Q_p", 3)

@@ -67,10 +67,10 @@ class NmpcResult:
     iterations: int
     solve_time_s: float                # wall time of the whole solve() call
     solve_cpu_time_s: float            # CPU time of this process during it (the load of other processes excluded)
-    cost: float                        # J of eq. (16) at the solution (nan on failure)
+    cost: float                        # J of eq. (13) at the solution (nan on failure)
     backend: str
     position_error_m: float            # |p - p_ref| at the measured state
-    orientation_error: float           # E^theta = 3 - tr(R R_ref^T), eq. (17), at the measured state
+    orientation_error: float           # E^theta = 3 - tr(R R_ref^T), eq. (16), at the measured state
     predicted_p_world_ee: np.ndarray   # (N+1, 3) the predicted ee path (the measured state repeated on failure)
     predicted_theta: np.ndarray        # (N+1, 9) the predicted f(R_world_ee) (Euler-integrated: not on SO(3))
     planned_controls: np.ndarray       # (N, 10) the plan [u, qdot] per stage (row 0 is the command)
@@ -102,7 +102,7 @@ class _Plan:
 
 
 class Nmpc:
-    """The OCP of eq. (14) and one backend, built once; ``solve`` once a control period."""
+    """The OCP of eq. (15) and one backend, built once; ``solve`` once a control period."""
 
     def __init__(self, robot: RobotModel, config: NmpcConfig | None = None):
         t0 = time.perf_counter()
@@ -334,7 +334,7 @@ def measured_R(measured: MeasuredState) -> np.ndarray:
 
 
 def _state(measured: MeasuredState) -> np.ndarray | None:
-    """x_hat = [p_world_ee, f(R_world_ee), q, yaw] (the prediction state, eq. 12), or None if invalid."""
+    """x_hat = [p_world_ee, f(R_world_ee), q, yaw] (the prediction state, eq. 11), or None if invalid."""
     try:
         p = np.asarray(measured.p_world_ee, float).reshape(3)
         R = measured_R(measured)

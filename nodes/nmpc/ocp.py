@@ -1,12 +1,12 @@
-"""The optimal control problem of eq. (14), transcribed by multiple shooting into one NLP.
+"""The optimal control problem of eq. (15), transcribed by multiple shooting into one NLP.
 
-    minimise    f(w; p)                      objective (16) with the orientation error (15)
+    minimise    f(w; p)                      objective (13) with the orientation error (14)
     over        w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N]
-    subject to  lbg <= g(w) <= ubg           dynamics (14b), wheel speeds (14d), singularity (14e)
-                lbw <= w <= ubw              joint speeds (14d), joint limits and ee box (14c),
+    subject to  lbg <= g(w) <= ubg           dynamics (15b), wheel speeds (15d), singularity (15e)
+                lbw <= w <= ubw              joint speeds (15d), joint limits and ee box (15c),
                                              and the boundary condition x_0 = x_hat
 
-x is the prediction state of eq. (12) (``mmpc.model.prediction``: p_world_ee, theta =
+x is the prediction state of eq. (11) (``mmpc.model.prediction``: p_world_ee, theta =
 f(R_world_ee), q, base yaw; 20 numbers), u the control (base twist, joint speeds; 10).
 The parameter p = [p_ref (3), f(R_ref) (9)] is the reference, set before each solve; the
 measured state x_hat enters through the bounds of x_0.
@@ -18,10 +18,10 @@ give the same g and Jacobian. The constraint order is the one structure-exploiti
 solvers need (per stage: the dynamics defect, then that stage's path constraints).
 
 Departures from the paper, all in robot.md or the README:
-- (14e) uses the 6x7 geometric Jacobian J (J_a J_a^T of the paper is singular), and it is
+- (15e) uses the 6x7 geometric Jacobian J (J_a J_a^T of the paper is singular), and it is
   imposed on the predicted stages k = 1..N only: x_0 is measured, not decided, and the
   start of every scenario sits just above any useful threshold (det ~ 4.7e-6).
-- (14c) the ee box is imposed on the predicted stages, backed off by ``ee_box_margin_m``
+- (15c) the ee box is imposed on the predicted stages, backed off by ``ee_box_margin_m``
   (the Euler model's worst one-step error), so the plant stays inside the real box.
 - the base yaw is a 20th state (robot.md item 5), unconstrained.
 """
@@ -64,12 +64,12 @@ def ldl_pivots(A) -> list:
 @dataclass(frozen=True)
 class StageFunctions:
     """The model pieces the constraints are built from (SX casadi.Functions, or compiled externals)."""
-    dynamics: Callable        # (x, u, tau_s) -> x_next, eq. (12) (explicit Euler)
-    singularity: Callable     # q -> c(q): det(J J^T) or log det(J J^T), eq. (14e) corrected
+    dynamics: Callable        # (x, u, tau_s) -> x_next, eq. (11) (explicit Euler)
+    singularity: Callable     # q -> c(q): det(J J^T) or log det(J J^T), eq. (15e) corrected
 
 
 class NmpcOcp:
-    """The NLP of eq. (14) for one robot and config: layout, bounds, objective, constraints."""
+    """The NLP of eq. (15) for one robot and config: layout, bounds, objective, constraints."""
 
     def __init__(self, robot: RobotModel, config: NmpcConfig):
         self.robot, self.config = robot, config
@@ -82,7 +82,7 @@ class NmpcOcp:
         self.qdot_max_rad_s = np.asarray(robot.qdot_max_rad_s, float)
         self.q_lower, self.q_upper = np.asarray(robot.q_lower, float), np.asarray(robot.q_upper, float)
         margin = np.asarray(config.ee_box_margin_m, float)
-        self.box_lower_m = np.asarray(config.ee_box_lower_m, float) + margin   # (14c), backed off
+        self.box_lower_m = np.asarray(config.ee_box_lower_m, float) + margin   # (15c), backed off
         self.box_upper_m = np.asarray(config.ee_box_upper_m, float) - margin
         eps = config.eps_manipulability
         self.c_min = float(np.log(eps)) if config.singularity_form == "log_det" else eps
@@ -115,7 +115,7 @@ class NmpcOcp:
 
     @staticmethod
     def parameters(p_ref: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
-        """p = [p_ref, f(R_ref)] (eq. 3: the columns of R_ref stacked)."""
+        """p = [p_ref, f(R_ref)] (eq. 4: the columns of R_ref stacked)."""
         return np.concatenate([np.asarray(p_ref, float).reshape(3), np.asarray(R_ref, float).reshape(9, order="F")])
 
     # ------------------------------------------------------------------ model pieces
@@ -134,7 +134,7 @@ class NmpcOcp:
 
     # ------------------------------------------------------------------ the problem
     def objective(self, w, p):
-        """J of eq. (16), with E^theta of eq. (15). Affine residuals: the Hessian is Gauss-Newton exactly."""
+        """J of eq. (13), with E^theta of eq. (14). Affine residuals: the Hessian is Gauss-Newton exactly."""
         cfg, N = self.config, self.N
         p_ref, R_ref = p[0:3], ca.reshape(p[3:12], 3, 3)
         Qp, Qth, Sp, Sth, R = (ca.DM(d) for d in (cfg.Q_p_diag, cfg.Q_theta_diag, cfg.S_p_diag,
@@ -162,27 +162,27 @@ class NmpcOcp:
         stages = _StageRows(N)
         X = [w[self.x_slice(k)] for k in range(N + 1)]
         U = [w[self.u_slice(k)] for k in range(N)]
-        # --- dynamics (14b): multiple shooting, x_{k+1} = f_mm(x_k, u_k), eq. (12)
+        # --- dynamics (15b): multiple shooting, x_{k+1} = f_mm(x_k, u_k), eq. (11)
         for k in range(N):
             stages.defect(k, fns.dynamics(X[k], U[k], tau) - X[k + 1])
-        # --- path constraints on the controls (14d): U_mr, |H u|_inf <= omega_max (eq. 2)
+        # --- path constraints on the controls (15d): U_mr, |H u|_inf <= omega_max (eq. 2)
         for k in range(N):
             stages.path(k, ca.mtimes(ca.DM(self.H), U[k][0:3]), -self.omega_max_rad_s, self.omega_max_rad_s)
-        # --- singularity (14e), corrected: det(J J^T) >= eps on the predicted stages
+        # --- singularity (15e), corrected: det(J J^T) >= eps on the predicted stages
         for k in range(1, N + 1):
             stages.path(k, fns.singularity(X[k][12:19]), self.c_min, _INF)
         return stages.emit()
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """lbw, ubw: (14d) joint speeds, (14c) joint limits Q and the ee box; x_0 is set per solve."""
+        """lbw, ubw: (15d) joint speeds, (15c) joint limits Q and the ee box; x_0 is set per solve."""
         lbw, ubw = np.full(self.nw, -_INF), np.full(self.nw, _INF)
         for k in range(self.N):
             u = self.u_slice(k)
-            lbw[u][3:10], ubw[u][3:10] = -self.qdot_max_rad_s, self.qdot_max_rad_s   # (14d) |qdot|_inf <= qdot_max
+            lbw[u][3:10], ubw[u][3:10] = -self.qdot_max_rad_s, self.qdot_max_rad_s   # (15d) |qdot|_inf <= qdot_max
         for k in range(1, self.N + 1):
             x = self.x_slice(k)
-            lbw[x][12:19], ubw[x][12:19] = self.q_lower, self.q_upper               # (14c) q in Q
-            lbw[x][0:3], ubw[x][0:3] = self.box_lower_m, self.box_upper_m           # (14c) ee box, backed off
+            lbw[x][12:19], ubw[x][12:19] = self.q_lower, self.q_upper               # (15c) q in Q
+            lbw[x][0:3], ubw[x][0:3] = self.box_lower_m, self.box_upper_m           # (15c) ee box, backed off
         return lbw, ubw
 
     def set_initial_state(self, lbw: np.ndarray, ubw: np.ndarray, x_hat: np.ndarray) -> None:

@@ -9,12 +9,12 @@
    the command leaves (:meth:`PlannerCore.release_problem`: a solve frozen by SIGSTOP or
    starved of CPU must not send an answer to a past state);
 2. builds the feedback of Section 3 from the measured pose: p = p_world_ee, and the
-   orientation as the paper's 9-vector theta = f(R_world_ee), eq. (3), projected onto SO(3)
+   orientation as the paper's 9-vector theta = f(R_world_ee), eq. (4), projected onto SO(3)
    (an estimator's R is a rotation up to rounding; one far from it is refused);
-3. solves the OCP of eq. (14) with the NMPC core (its fallback on failure or overrun is
+3. solves the OCP of eq. (15) with the NMPC core (its fallback on failure or overrun is
    used as is: ``shifted`` tail or ``zero``), counts deadline misses (solve time above the
    budget), and checks once more that the command lies in U before it leaves;
-4. tracks convergence: position error |p - p_r| and E^theta = 3 - tr(R R_r^T), eq. (17),
+4. tracks convergence: position error |p - p_r| and E^theta = 3 - tr(R R_r^T), eq. (16),
    both below their thresholds for ``hold_s`` of stamp time -> one ``converged`` event,
    re-armed when the goal changes.
 
@@ -61,7 +61,7 @@ class StateSnapshot:
     base_pose: np.ndarray        # (x_m, y_m, yaw_rad) of base_link in odom
     q: np.ndarray                # (7,) rad
     p_world_ee: np.ndarray       # (3,) m
-    theta_world_ee: np.ndarray   # (9,) f(R_world_ee), the columns of R stacked, eq. (3)
+    theta_world_ee: np.ndarray   # (9,) f(R_world_ee), the columns of R stacked, eq. (4)
 
     @classmethod
     def from_pose(cls, stamp_ns: int, base_pose, q, p_world_ee, R_world_ee) -> "StateSnapshot":
@@ -113,9 +113,9 @@ class PlannerStep:
     status_text: str
     iterations: int
     solve_time_s: float
-    cost: float                   # J of eq. (16) at the returned solution
+    cost: float                   # J of eq. (13) at the returned solution
     position_error_m: float       # |p - p_r| at the measured state
-    orientation_error: float      # E^theta of eq. (17) at the measured state
+    orientation_error: float      # E^theta of eq. (16) at the measured state
     deadline_miss: bool           # this solve overran its budget
     deadline_misses: int          # cumulative
     converged: bool               # errors below thresholds for hold_s (this goal)
@@ -144,8 +144,8 @@ class Controller(Protocol):
 
 # --------------------------------------------------------------------------- helpers
 def stage_cost(p_world_ee, R_world_ee, goal: Goal, Q_p: float = 2.0, Q_theta: float = 15.0) -> float:
-    """The tracking part of a stage of eq. (16): Q_p |E^p|^2 + Q_theta |E^theta|^2 with the
-    9-vector error of eq. (15), E^theta = f(I) - f(R^T R_r) (scalar weights, as Section 4)."""
+    """The tracking part of a stage of eq. (13): Q_p |E^p|^2 + Q_theta |E^theta|^2 with the
+    9-vector error of eq. (14), E^theta = f(I) - f(R^T R_r) (scalar weights, as Section 4)."""
     e_p = np.asarray(p_world_ee, float) - goal.p_world_ee
     e_th = vec9(np.eye(3)) - vec9(np.asarray(R_world_ee, float).T @ goal.R_world_ee)
     return float(Q_p * e_p @ e_p + Q_theta * e_th @ e_th)

@@ -32,7 +32,7 @@ class ConvergenceParams:
     """The goal counts as reached when both errors stay below their thresholds for ``hold_s``."""
 
     position_threshold_m: float = 1e-3   # |p_world_ee - p_ref|
-    orientation_threshold: float = 1e-5  # E^theta = 3 - tr(R R_r^T), eq. (17), dimensionless
+    orientation_threshold: float = 1e-5  # E^theta = 3 - tr(R R_r^T), eq. (16), dimensionless
     hold_s: float = 1.0                  # of state-stamp time (simulation time in lockstep)
 
     def __post_init__(self) -> None:

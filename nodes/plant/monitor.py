@@ -119,7 +119,7 @@ class ConstraintMonitor:
             self.tallies["ee_box"].update(float(np.max(excess_ee)))
 
     def update_manipulability(self, det_jjt: float, eps: float) -> None:
-        """The singularity constraint (14e) as the paper means it: det(J J^T) >= eps (sampled)."""
+        """The singularity constraint (15e) as the paper means it: det(J J^T) >= eps (sampled)."""
         tally = self.tallies.setdefault("manipulability", Violation("det"))
         tally.update(eps - det_jjt)
 

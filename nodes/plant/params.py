@@ -47,7 +47,7 @@ class PlantParams:
     noise: SensorNoise = field(default_factory=SensorNoise)
     ee_box_lower_m: tuple[float, float, float] | None = NmpcConfig.ee_box_lower_m  # end-effector box, world
     ee_box_upper_m: tuple[float, float, float] | None = NmpcConfig.ee_box_upper_m  # frame (the NMPC's); None: off
-    manipulability_min: float | None = NmpcConfig.eps_manipulability  # det(J J^T) below this counts (14e),
+    manipulability_min: float | None = NmpcConfig.eps_manipulability  # det(J J^T) below this counts (15e),
                                          # checked at the joint-state rate; None: off
     joint_limit_tol_rad: float = 1e-3    # a joint counts as out of its limits beyond this
     speed_limit_tol: float = 0.02        # measured speed counts as over its limit beyond (1 + tol) * limit
