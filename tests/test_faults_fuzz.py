@@ -320,8 +320,12 @@ def test_commands_outside_U_are_held_to_U_at_the_motors(start_node, test_session
     assert int(drives["limits.joint_speed_clipped"]) + int(drives["limits.twist_scaled"]) > 0, drives  # it had to act
     # U at the motors: the monitor's motor_command tally (the drives' velocity targets) and no
     # measured over-speed that a saturated drive does not explain, both inside "within limits"
-    assert constraints.message == "within limits", values(constraints)
-    assert int(values(constraints)["violation.motor_command.steps"]) == 0, values(constraints)
+    # what the plant itself enforces, whatever it is sent: U at the motors, joint positions, and
+    # no over-speed on a drive that was not saturated. (The end-effector box and the singularity
+    # threshold are the controller's constraints: random commands with no NMPC may cross them.)
+    c = values(constraints)
+    for kind in ("motor_command", "joint_position", "joint_speed", "wheel_speed"):
+        assert int(c[f"violation.{kind}.steps"]) == 0, (kind, c)
     # the measured speeds, from the wire: over the limit (+ the monitor's 2 %) only where that
     # joint's drive was at its torque limit (back-driven through the arm's coupling: tracking)
     assert speed_over_limit_unsaturated(seen, model.qdot_max_rad_s, model.effort_limits) == []
