@@ -122,3 +122,22 @@ def test_print_graph_and_check(tmp_path, common):
     assert r.returncode == 0 and r.stdout.strip() == text
     r = subprocess.run(mmpc_command("launch", str(top), "--check", "--set", "seed=5"), capture_output=True, text=True, timeout=30)
     assert r.returncode == 0 and "OK (2 nodes: echo, talker)" in r.stdout
+
+
+def test_the_launcher_gives_the_logger_the_launch_file_to_record():
+    """Issue 8: the run's launch config goes into the log; a plain `mmpc launch` passes it."""
+    import json
+
+    from mmpc.paths import LAUNCH_DIR
+    from mmpc.runtime.launch import Launcher
+    from mmpc.runtime.launch_file import load_launch_file
+
+    plan = load_launch_file(LAUNCH_DIR / "default.yaml")
+    launcher = Launcher(plan)
+    (logger,) = [n for n in plan.nodes if n.kind == "logger"]
+    argv = launcher._node_argv(logger, "tcp/127.0.0.1:7447")
+    params = json.loads(argv[argv.index("--params-json") + 1])
+    assert params["launch_config"] == str((LAUNCH_DIR / "default.yaml").resolve())
+    (planner,) = [n for n in plan.nodes if n.kind == "planner"]
+    argv = launcher._node_argv(planner, "tcp/127.0.0.1:7447")
+    assert "launch_config" not in json.loads(argv[argv.index("--params-json") + 1])

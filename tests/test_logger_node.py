@@ -142,3 +142,14 @@ def test_sigkill_loses_at_most_the_open_chunk_and_recover_repairs(start_node, te
     assert got == list(range(len(got))) and len(got) >= first
     with AnyReader([tmp_path / "fixed.mcap"]) as reader:  # the repaired file opens independently
         assert sum(1 for c, _, _ in reader.messages() if c.topic == "/cmd") == len(got)
+
+
+def test_the_recorded_launch_config_holds_every_included_file():
+    """The log keeps the whole graph: default.yaml names scenario_1.yaml, which includes common.yaml."""
+    from mmpc.logger.node import _launch_text
+    from mmpc.paths import LAUNCH_DIR
+
+    text = _launch_text(str(LAUNCH_DIR / "default.yaml"))
+    headers = [line for line in text.splitlines() if line.startswith("# --- ")]
+    assert [h.rsplit("/", 1)[-1] for h in headers] == ["common.yaml", "scenario_1.yaml", "default.yaml"]
+    assert (LAUNCH_DIR / "common.yaml").read_text() in text

@@ -66,6 +66,21 @@ def _read_param_file(name: str, path: str) -> str:
         raise ConfigError(f"logger param '{name}': {path}: cannot read ({exc.strerror or exc})") from None
 
 
+def _launch_text(path: str) -> str:
+    """The launch file and every file it includes, in merge order, each under a ``# --- path`` line
+    (so that the log holds the whole graph, not only a few lines naming ``common.yaml``)."""
+    text = _read_param_file("launch_config", path)
+    if not text:
+        return ""
+    from mmpc.runtime.launch_file import load_launch_file
+
+    try:
+        files = load_launch_file(path).files
+    except Exception:  # noqa: BLE001 - not a launch file we can resolve: record it as it is
+        return text
+    return "\n".join(f"# --- {f}\n{Path(f).read_text()}" for f in files)
+
+
 class LoggerNode(Node):
     kind = "logger"
     Params = LoggerParams
@@ -73,7 +88,7 @@ class LoggerNode(Node):
     def setup(self) -> None:
         p: LoggerParams = self.params
         self.path = run_path(p.out)
-        launch_text = _read_param_file("launch_config", p.launch_config)
+        launch_text = _launch_text(p.launch_config)
         urdf_text = _read_param_file("urdf", p.urdf)
         extra = {"timing": self.ctx.timing, "instance": self.name}
         if self.ctx.scenario is not None:

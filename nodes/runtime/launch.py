@@ -230,8 +230,11 @@ class Launcher:
 
     def _node_argv(self, n, endpoint: str) -> list[str]:
         spec = self.plan.spec
+        params = dict(n.params)
+        if n.kind == "logger" and not params.get("launch_config"):
+            params["launch_config"] = str(self.plan.path.resolve())   # the run's graph goes into its log
         argv = node_command(n.kind, "--name", n.name, "--robot", spec.robot, "--timing", spec.timing,
-                            "--seed", str(spec.seed), "--connect", endpoint, "--params-json", json.dumps(n.params))
+                            "--seed", str(spec.seed), "--connect", endpoint, "--params-json", json.dumps(params))
         if self.plan.scenario is not None:
             argv += ["--scenario-json", json.dumps(self.plan.scenario)]
         return argv + self._zenoh_args(n.entry.identity or n.kind) + list(n.entry.args)
