@@ -110,13 +110,16 @@ def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = N
                         stamp = time.time_ns()
                     att = sess.publish("robot_state", _state_msg(robot, stamp, base, q))
                     give_up = time.monotonic() + 10.0
-                    while True:  # poll finely: the bench's own wait must not dominate what it measures
+                    while True:  # sleep on the inbox's doorbell: no busy polling stealing the 2 cores from the planner
                         rx = cmd_in.try_recv()
                         if rx is not None and codec.time_to_ns(rx.msg.state_stamp) == stamp:
                             break
+                        if rx is not None:
+                            continue
                         if time.monotonic() > give_up:
                             raise RuntimeError(f"no command for the state at period {k}:\n{planner.output()[-3000:]}")
-                        time.sleep(2e-5)
+                        cmd_in.wake.wait(0.05)
+                        cmd_in.wake.clear()
                     latency_ms = (rx.receive_ns - att.source_timestamp_ns) * 1e-6
                     wire_out_ms = (rx.receive_ns - rx.source_timestamp_ns) * 1e-6  # the planner's put -> here
                     base, q = _integrate(robot, base, q, rx.msg.base_twist, rx.msg.joint_velocities, tau_s)

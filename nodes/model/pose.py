@@ -91,10 +91,14 @@ def mat_from_vec9(theta: np.ndarray) -> np.ndarray:
 
 
 def project_so3(M: np.ndarray) -> np.ndarray:
-    """Nearest rotation to M in the Frobenius norm (SVD, determinant forced to +1)."""
+    """Nearest rotation to M in the Frobenius norm (SVD, determinant forced to +1).
+
+    M may be one 3x3 matrix or a stack (..., 3, 3), projected each in one batched SVD.
+    """
     U, _, Vt = np.linalg.svd(np.asarray(M, dtype=float))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
-    return U @ D @ Vt
+    s = np.sign(np.linalg.det(U @ Vt))
+    U[..., :, 2] *= np.where(s == 0.0, 1.0, s)[..., None]  # U diag(1, 1, s)
+    return U @ Vt
 
 
 def so3_distance(M: np.ndarray) -> float:

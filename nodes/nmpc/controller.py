@@ -83,7 +83,8 @@ class NmpcResult:
     @property
     def predicted_R_world_ee(self) -> np.ndarray:
         """(N+1, 3, 3) the predicted orientations, projected onto SO(3) (computed when asked)."""
-        return np.stack([project_so3(t.reshape(3, 3, order="F")) for t in self.predicted_theta])
+        theta = np.asarray(self.predicted_theta, float)
+        return project_so3(theta.reshape(-1, 3, 3).transpose(0, 2, 1))  # row k: mat_from_vec9(theta[k])
 
     @property
     def success(self) -> bool:

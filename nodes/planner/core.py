@@ -152,7 +152,7 @@ def stage_cost(p_world_ee, R_world_ee, goal: Goal, Q_p: float = 2.0, Q_theta: fl
 
 
 def _finite(*arrays) -> bool:
-    return all(np.all(np.isfinite(np.asarray(a, float))) for a in arrays)
+    return bool(np.isfinite(np.concatenate([np.asarray(a, float).reshape(-1) for a in arrays])).all())
 
 
 def _fmt(v: np.ndarray) -> str:
@@ -348,11 +348,13 @@ class PlannerCore:
         theta = np.asarray(state.theta_world_ee, float).reshape(-1)
         if theta.size != 9 or not _finite(theta, state.p_world_ee, state.q, state.base_pose):
             return np.eye(3), "state has a non-finite value or a wrong size"
-        M = mat_from_vec9(theta)
-        dev = float(np.linalg.norm(M.T @ M - np.eye(3)))
-        if not dev <= self.params.reference_checks.rotation_tolerance or np.linalg.det(M) <= 0.0:
+        # one SVD M = U S V^T for the check and the projection (on the command's path: kept lean)
+        U, S, Vt = np.linalg.svd(mat_from_vec9(theta))
+        dev = float(np.sqrt(np.sum((S * S - 1.0) ** 2)))  # ||M^T M - I||_F = ||S^2 - I||_F
+        R = U @ Vt  # = project_so3(M) when det(M) > 0
+        if not dev <= self.params.reference_checks.rotation_tolerance or S[2] <= 0.0 or np.linalg.det(R) <= 0.0:
             return np.eye(3), f"state orientation is not a rotation (||R^T R - I|| = {dev:.3g})"
-        return project_so3(M), ""
+        return R, ""
 
     @staticmethod
     def _measured(state: StateSnapshot, R_world_ee: np.ndarray) -> MeasuredState:
