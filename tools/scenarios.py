@@ -47,6 +47,7 @@ from mmpc.errors import ConfigError
 from mmpc.paths import LAUNCH_DIR
 from mmpc.runtime.launch_file import LaunchPlan, load_launch_file
 from mmpc.runtime.processes import free_port, mmpc_command
+from mmpc.tools.report import ORI_TOL, POS_TOL_M  # the paper's thresholds, defined once
 
 __all__ = ["PAPER", "ScenarioRun", "RunRequest", "scenario_file", "parse_only", "check_shared_settings",
            "requests_for", "run_scenarios", "table_text", "results_json", "read_events"]
@@ -54,8 +55,6 @@ __all__ = ["PAPER", "ScenarioRun", "RunRequest", "scenario_file", "parse_only", 
 SCENARIO_IDS = tuple(range(1, 9))
 DEFAULT_OUT = Path("runs/scenarios")
 DEFAULT_TIME_LIMIT_S = 180.0  # simulated: the "converged within 180 s"
-POS_TOL_M = 1e-3  # the paper's convergence thresholds, on the plant's ground truth
-ORI_TOL = 1e-5  # E^theta, eq. (16)
 _STOP_GRACE_S = 60.0  # after Ctrl-C, how long the launcher may take to stop its nodes
 
 

@@ -89,15 +89,20 @@ def run_lockstep(sim: PlantSim, io: PlantIO, should_stop: Callable[[], bool],
         if should_stop():
             break
         for _ in range(p.steps_per_period):
-            t0 = wall()
-            out = sim.step()
-            t1 = wall()
-            io.publish(out)
-            stats.step_wall_s += t1 - t0
-            stats.publish_wall_s += wall() - t1
+            _step_and_publish(sim, io, stats, wall)
         stats.periods += 1
         io.idle()
     return stats
+
+
+def _step_and_publish(sim: PlantSim, io: PlantIO, stats: LoopStats, wall: Callable[[], float]) -> None:
+    """One physics step and its publications, with the time each took added to ``stats``."""
+    t0 = wall()
+    out = sim.step()
+    t1 = wall()
+    io.publish(out)
+    stats.step_wall_s += t1 - t0
+    stats.publish_wall_s += wall() - t1
 
 
 def run_realtime(sim: PlantSim, io: PlantIO, should_stop: Callable[[], bool],
@@ -116,12 +121,7 @@ def run_realtime(sim: PlantSim, io: PlantIO, should_stop: Callable[[], bool],
         if wall() < due_at:
             continue  # woken by a command: wait for the rest of the step
         stats.max_lag_s = max(stats.max_lag_s, (wall() - due_at) * p.realtime_factor)
-        t0 = wall()
-        out = sim.step()
-        t1 = wall()
-        io.publish(out)
-        stats.step_wall_s += t1 - t0
-        stats.publish_wall_s += wall() - t1
+        _step_and_publish(sim, io, stats, wall)
         if sim.at_control_instant:
             stats.periods += 1
         io.idle()
