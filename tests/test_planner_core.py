@@ -311,3 +311,21 @@ def test_leaving_the_thresholds_restarts_the_hold():
              for k, (dp, a) in enumerate(seq)]
     # below at 0,1 - out at 2 - below 3,4 - out at 5 (E = 1.6e-5) - below 6,7,8: hold 0.3 s reached at 8
     assert newly == [False] * 8 + [True]
+
+
+def test_the_command_path_leaves_the_assessment_for_after_the_put():
+    """``command`` (what runs before the put) computes no errors and no convergence; ``assess``
+    (after it) gives what ``step`` gives, once."""
+    core, _ = make_core(convergence=ConvergenceParams(hold_s=0.0))
+    twin, _ = make_core(convergence=ConvergenceParams(hold_s=0.0))
+    s = _at_goal_snapshot(core, 0)
+    raw = core.command(s, now_ns=0)
+    assert isinstance(raw, PlannerStep) and not raw.assessed
+    assert math.isnan(raw.position_error_m) and math.isnan(raw.orientation_error)
+    assert not core.converged and not raw.newly_converged  # convergence waits for the assessment
+    done = core.assess(raw)
+    ref = twin.step(_at_goal_snapshot(twin, 0), now_ns=0)
+    assert done.assessed and done.newly_converged and core.converged
+    assert (done.position_error_m, done.orientation_error, done.converged) == \
+        (ref.position_error_m, ref.orientation_error, ref.converged)
+    assert core.assess(done) is done  # assessing twice changes nothing (no second "converged")

@@ -14,9 +14,10 @@
 3. solves the OCP of eq. (15) with the NMPC core (its fallback on failure or overrun is
    used as is: ``shifted`` tail or ``zero``), counts deadline misses (solve time above the
    budget), and checks once more that the command lies in U before it leaves;
-4. tracks convergence: position error |p - p_r| and E^theta = 3 - tr(R R_r^T), eq. (16),
-   both below their thresholds for ``hold_s`` of stamp time -> one ``converged`` event,
-   re-armed when the goal changes.
+4. tracks convergence (:meth:`PlannerCore.assess`, after the command has left: 1-3 are the
+   command's path, :meth:`PlannerCore.command`): position error |p - p_r| and
+   E^theta = 3 - tr(R R_r^T), eq. (16), both below their thresholds for ``hold_s`` of stamp
+   time -> one ``converged`` event, re-armed when the goal changes.
 
 References are validated before they replace the goal (``set_reference``): finite numbers,
 a rotation (||R^T R - I||_F within tolerance, det R > 0) or a unit quaternion (norm within
@@ -114,8 +115,8 @@ class PlannerStep:
     iterations: int
     solve_time_s: float
     cost: float                   # J of eq. (13) at the returned solution
-    position_error_m: float       # |p - p_r| at the measured state
-    orientation_error: float      # E^theta of eq. (16) at the measured state
+    position_error_m: float       # |p - p_r| at the measured state (NaN until assessed)
+    orientation_error: float      # E^theta of eq. (16) at the measured state (NaN until assessed)
     deadline_miss: bool           # this solve overran its budget
     deadline_misses: int          # cumulative
     converged: bool               # errors below thresholds for hold_s (this goal)
@@ -124,6 +125,8 @@ class PlannerStep:
     R_world_ee_measured: np.ndarray  # (3, 3) the feedback orientation (projected onto SO(3))
     result: NmpcResult            # the NMPC's whole answer (its predicted horizon is computed on demand)
     guard: str = ""               # non-empty when the planner replaced the NMPC's command (why)
+    p_world_ee_measured: np.ndarray | None = None  # (3,) the feedback position
+    assessed: bool = False        # errors and convergence filled in (PlannerCore.assess)
 
     @property
     def predicted_p_world_ee(self) -> np.ndarray:
@@ -152,7 +155,7 @@ def stage_cost(p_world_ee, R_world_ee, goal: Goal, Q_p: float = 2.0, Q_theta: fl
 
 
 def _finite(*arrays) -> bool:
-    return bool(np.isfinite(np.concatenate([np.asarray(a, float).reshape(-1) for a in arrays])).all())
+    return all(bool(np.isfinite(np.asarray(a, float)).all()) for a in arrays)
 
 
 def _fmt(v: np.ndarray) -> str:
@@ -301,7 +304,16 @@ class PlannerCore:
         return None
 
     def step(self, state: StateSnapshot, now_ns: int | None) -> PlannerStep | Skipped:
-        """Act on one snapshot if it is due and fresh: solve and return the command."""
+        """Act on one snapshot if it is due and fresh: solve and return the assessed command
+        (``command`` then ``assess``)."""
+        out = self.command(state, now_ns)
+        return out if isinstance(out, Skipped) else self.assess(out)
+
+    def command(self, state: StateSnapshot, now_ns: int | None) -> PlannerStep | Skipped:
+        """The command's path, kept lean (the node puts its result on the wire at once): is the
+        snapshot due and fresh, is its orientation a rotation, solve, check U. The step it
+        returns is not assessed yet (errors NaN, convergence not updated): call :meth:`assess`
+        after the command has left."""
         if self._last_seen_ns is not None and state.stamp_ns > self._last_seen_ns:
             self._spacing_ns = state.stamp_ns - self._last_seen_ns
         self._last_seen_ns = state.stamp_ns
@@ -316,6 +328,18 @@ class PlannerCore:
         self._advance_instant(state.stamp_ns)
         result = self.controller.solve(self._measured(state, R_meas), (self.goal.p_world_ee, self.goal.R_world_ee))
         return self._step_from(state, R_meas, result)
+
+    def assess(self, step: PlannerStep) -> PlannerStep:
+        """The errors of Section 4 at the measured state, |p - p_r| and E^theta of eq. (16), and
+        the convergence criterion (below the thresholds for ``hold_s``): off the command's path."""
+        if step.assessed:
+            return step
+        p_meas = np.asarray(step.p_world_ee_measured, float)
+        e_pos = float(np.linalg.norm(p_meas - self.goal.p_world_ee))
+        e_rot = orientation_error_metric(step.R_world_ee_measured, self.goal.R_world_ee)
+        newly = self._update_convergence(step.state_stamp_ns, e_pos, e_rot)
+        return dataclasses.replace(step, position_error_m=e_pos, orientation_error=e_rot, converged=self.converged,
+                                   newly_converged=newly, assessed=True)
 
     def release_problem(self, step: PlannerStep, now_ns: int | None) -> Skipped | None:
         """Just before the command leaves: None to send it, or why not (counted as
@@ -344,12 +368,25 @@ class PlannerCore:
         self.last_acted_ns = stamp_ns
 
     def _measured_rotation(self, state: StateSnapshot) -> tuple[np.ndarray, str]:
-        """R_world_ee from the snapshot's 9-vector, projected onto SO(3); a reason if it is not a rotation."""
-        theta = np.asarray(state.theta_world_ee, float).reshape(-1)
-        if theta.size != 9 or not _finite(theta, state.p_world_ee, state.q, state.base_pose):
+        """R_world_ee from the snapshot's 9-vector, projected onto SO(3); a reason if it is not a rotation.
+
+        On the command's path, so kept lean: the estimator's R is a rotation up to rounding, and
+        then (||M^T M - I||_F below 1e-12, det > 0) M is its own projection to that rounding;
+        otherwise one SVD M = U S V^T gives both the check and the projection U V^T."""
+        theta = np.asarray(state.theta_world_ee, float).ravel()
+        if theta.shape != (9,) or not _finite(theta, state.p_world_ee, state.q, state.base_pose):
             return np.eye(3), "state has a non-finite value or a wrong size"
-        # one SVD M = U S V^T for the check and the projection (on the command's path: kept lean)
-        U, S, Vt = np.linalg.svd(mat_from_vec9(theta))
+        M = theta.reshape(3, 3, order="F")  # eq. (4): the columns of R stacked
+        D = M.T @ M
+        D[0, 0] -= 1.0
+        D[1, 1] -= 1.0
+        D[2, 2] -= 1.0
+        dev = math.sqrt(float((D * D).sum()))  # ||M^T M - I||_F
+        (a, b, c), (d, e, f), (g, h, i) = M.tolist()
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        if dev <= 1e-12 and det > 0.0:
+            return M.copy(), ""
+        U, S, Vt = np.linalg.svd(M)
         dev = float(np.sqrt(np.sum((S * S - 1.0) ** 2)))  # ||M^T M - I||_F = ||S^2 - I||_F
         R = U @ Vt  # = project_so3(M) when det(M) > 0
         if not dev <= self.params.reference_checks.rotation_tolerance or S[2] <= 0.0 or np.linalg.det(R) <= 0.0:
@@ -374,18 +411,14 @@ class PlannerCore:
         if guard:  # never reached with a correct NMPC core: belt and braces before the wire
             u, qdot, fallback = np.zeros(3), np.zeros(7), "zero"
         self.fallbacks[fallback] = self.fallbacks.get(fallback, 0) + 1
-        # the errors of Section 4 at the measured state (the convergence criterion)
-        e_pos = float(np.linalg.norm(np.asarray(state.p_world_ee, float) - self.goal.p_world_ee))
-        e_rot = orientation_error_metric(R_meas, self.goal.R_world_ee)
-        newly = self._update_convergence(state.stamp_ns, e_pos, e_rot)
         return PlannerStep(
             state_stamp_ns=state.stamp_ns, u=u, qdot=qdot, fallback=fallback,
             backend=str(r.backend), status=int(r.status), status_text=str(r.status_text),
             iterations=int(r.iterations), solve_time_s=solve_time_s, cost=float(r.cost),
-            position_error_m=e_pos, orientation_error=e_rot,
+            position_error_m=math.nan, orientation_error=math.nan,
             deadline_miss=miss, deadline_misses=self.deadline_misses, converged=self.converged,
-            newly_converged=newly, goal_version=self.goal.version,
-            R_world_ee_measured=R_meas, result=r, guard=guard)
+            newly_converged=False, goal_version=self.goal.version,
+            R_world_ee_measured=R_meas, result=r, guard=guard, p_world_ee_measured=state.p_world_ee)
 
     def _outside_U(self, u: np.ndarray, qdot: np.ndarray) -> str:
         """Why (u, qdot) is not in U (wheel speeds |H u| <= omega_max, eq. 2; |qdot| <= qdot_max), or ''."""

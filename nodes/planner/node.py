@@ -103,7 +103,7 @@ class PlannerNode(Node):
         rx = self.state_in.latest() or rx  # act on the newest snapshot waiting
         snapshot = messages.snapshot_from_msg(rx.msg)
         self._last_state_stamp_ns = snapshot.stamp_ns
-        out = self.core.step(snapshot, self.now_ns())
+        out = self.core.command(snapshot, self.now_ns())  # assessed after the put
         if isinstance(out, Skipped):
             if out.kind != "not_due":
                 self._report_now("state", diag.WARN, out.reason, self._state_values(snapshot.stamp_ns))
@@ -116,13 +116,15 @@ class PlannerNode(Node):
         late = self.core.release_problem(step, now)  # the last check before the wire
         if late is not None:
             self._report_now("state", diag.WARN, late.reason, self._state_values(step.state_stamp_ns))
-            self._emit_converged(step)  # the measured state did converge: the launcher must hear it
+            self._emit_converged(self.core.assess(step))  # the measured state did converge: the launcher must hear it
             return
         stamp_ns = max(step.state_stamp_ns, now if now is not None else step.state_stamp_ns)
         self.out_cmd.put(messages.command_msg(step, stamp_ns))
         t_put_ns = time.time_ns()
+        # what follows is off the command's path
         self._wire_in_us.append((rx.receive_ns - rx.source_timestamp_ns) * 1e-3)
         self._handling_us.append((t_put_ns - rx.receive_ns) * 1e-3 - step.solve_time_s * 1e6)
+        step = self.core.assess(step)
         self._last_command_state_ns = step.state_stamp_ns
         self._solve_times_s.append(step.solve_time_s)
         self.out_stats.put(messages.solver_stats_msg(step, stamp_ns))
