@@ -1,17 +1,26 @@
 """``mmpc bench --planner``: the planner's state-to-command latency over zenoh, in realtime mode.
 
 The planner runs as a real process (``mmpc node planner``, realtime timing) behind ``mmpc
-router``; this process stands in for the estimator and the plant. Each control period it
-publishes a ``robot_state`` snapshot stamped with the wall clock, waits for the ``cmd``
-answering it (matched by ``state_stamp``), integrates the exact kinematics under that command
-for tau (eq. 1 and q + tau qdot, forward kinematics from the URDF) and publishes the next
-snapshot at the next period: a closed loop of one Table 1 scenario, so the solves are those
-of a real run.
+router``; this process stands in for the estimator and the plant. It integrates the exact
+kinematics under the command it holds (eq. 1 and q + tau qdot, forward kinematics from the
+URDF) and publishes ``robot_state`` snapshots stamped with the wall clock, at the estimator's
+rate in the real stack (one a joint state: ``--stream-hz``, default the plant's
+``joint_state_rate_hz``), or one a control period (``--stream-hz 0``, the planner idle in
+between). The planner answers one snapshot a period; the command it sends (matched by
+``state_stamp``) is held from its arrival here: a closed loop of one Table 1 scenario, so the
+solves are those of a real run.
 
-Per period it records the latency from the snapshot's publication (the attachment's source
-timestamp) to the command's arrival here, and the solve time the planner reports on
-``solver_stats`` for the same state. The figure of interest is their difference, the
-planner's and the wire's overhead: median and p99 (target: within 0.5 ms of the solve).
+Per period it records the latency from the publication of the snapshot the command answers
+(the attachment's source timestamp) to the command's arrival here, and the solve time the
+planner reports on ``solver_stats`` for the same state. The figure of interest is their
+difference, the planner's and the wire's overhead: median and p99 (target: within 0.5 ms of
+the solve).
+
+**The wire's floor, side by side.** An ``echo`` node (the same node runtime, no work) runs
+beside the planner on the same router; once a period, half-way between two control instants,
+this process sends it a Command and times the answer: the same two hops through the router
+(snapshot in, command out) at the same cadence, without the planner. ``overhead - floor`` is
+what the planner itself adds.
 
 Speed is measured here and reported, never asserted in tests.
 """
@@ -34,9 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", type=int, default=1, help="Table 1 scenario to run (default 1)")
     parser.add_argument("--backend", default=None, help="NMPC backend (default: the NmpcConfig default)")
     parser.add_argument("--poll-s", type=float, default=None,
-                        help="the planner's idle sleep between polls, s (default: the runtime's, 0.0005)")
+                        help="the planner's idle sleep between polls, s (default: the runtime's)")
+    parser.add_argument("--stream-hz", type=float, default=None,
+                        help="snapshots a second, as the estimator sends them (default: the plant's joint_state_rate_hz); "
+                             "0: one a control period, the planner idle in between")
     parser.add_argument("--timing", choices=["realtime", "lockstep"], default="realtime",
-                        help="realtime (default): one snapshot a period, paced by the wall clock; lockstep: back to "
+                        help="realtime (default): paced by the wall clock; lockstep: one snapshot a period back to "
                              "back on simulated time (the planner never idles: the warm path)")
     parser.add_argument("--warmup", type=int, default=5, help="first periods not counted (default 5)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -64,76 +76,113 @@ def _state_msg(robot, stamp_ns: int, base_pose, q):
 
 
 def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = None, poll_s: float | None = None,
-                  warmup: int = 5, timing: str = "realtime") -> dict:
+                  warmup: int = 5, timing: str = "realtime", stream_hz: float | None = None) -> dict:
     """Run the closed loop against the planner process; figures in ms (see the module docstring).
 
-    ``timing="lockstep"``: the same loop back to back (this process publishes ``clock`` and the
-    snapshot at k tau of simulated time and the next one as soon as the command is in): the
-    planner never idles, which shows the warm path without the wake-up after a period's sleep.
+    ``timing="lockstep"``: one snapshot a period back to back (this process publishes ``clock``
+    and the snapshot at k tau of simulated time and the next one as soon as the command is in):
+    the planner never idles, which shows the warm path without the wake-up after a sleep.
     """
     from mmpc.model.robot import cached_robot
     from mmpc.model.scenarios import load_scenarios
     from mmpc.msgs import codec
     from mmpc.nmpc.config import NmpcConfig
+    from mmpc.plant.params import PlantParams
     from mmpc.runtime.testing import RouterProcess, TestSession, start_node_process
 
     robot = cached_robot("paper")
     s = load_scenarios()[scenario]
     tau_s = NmpcConfig().tau_s
+    lockstep = timing == "lockstep"
+    if stream_hz is None:
+        stream_hz = PlantParams().joint_state_rate_hz
+    per_period = 1 if lockstep or stream_hz <= 0 else max(1, round(tau_s * stream_hz))
+    dt_s = tau_s / per_period
     params: dict = {"scenario": scenario}
     if backend:
         params["nmpc"] = {"backend": backend}
     extra = ["--poll-s", str(poll_s)] if poll_s is not None else []
     logs = Path(tempfile.mkdtemp(prefix="mmpc-bench-planner-"))
     router = RouterProcess.start(log_path=logs / "router.log")
-    rows = []
+    rows, floor_ms = [], []
     t_ready = time.perf_counter()
     try:
         with TestSession(router.endpoint, "benchplanner") as sess:
             cmd_in, stats_in = sess.subscribe("cmd"), sess.subscribe("solver_stats")
-            diag_in = sess.subscribe("diagnostics")
+            diag_in, pong_in = sess.subscribe("diagnostics"), sess.subscribe("bench/pong")
             planner = start_node_process("planner", endpoint=router.endpoint, robot=sess.robot, params=params,
                                          timing=timing, extra_args=extra, log_path=logs / "planner.log")
+            echo = start_node_process("echo", endpoint=router.endpoint, robot=sess.robot, extra_args=extra,
+                                      log_path=logs / "echo.log")
             try:
                 planner.wait_ready(sess, 900.0)
+                echo.wait_ready(sess, 60.0)
                 ready_s = time.perf_counter() - t_ready
                 base, q = np.asarray(s.initial_base_pose, float), np.asarray(s.initial_q, float)
-                next_t = time.monotonic()
+                u, qdot = np.zeros(3), np.zeros(7)
+                published: dict[int, int] = {}  # snapshot stamp -> its publication (source timestamp), ns
                 solve_by_stamp: dict[int, tuple[float, int]] = {}
-                lockstep = timing == "lockstep"
-                for k in range(periods + warmup):
-                    next_t += tau_s
+                ping = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, "base_link"))
+                answered = 0  # commands received
+                ticks_since_cmd = 0  # snapshots sent since the last command arrived
+                t_tick = time.monotonic()
+
+                def take_commands() -> None:
+                    nonlocal u, qdot, answered, ticks_since_cmd
+                    for rx in cmd_in.drain():
+                        stamp = codec.time_to_ns(rx.msg.state_stamp)
+                        if stamp not in published:
+                            continue
+                        answered += 1
+                        ticks_since_cmd = 0
+                        u, qdot = np.asarray(rx.msg.base_twist, float), np.asarray(rx.msg.joint_velocities, float)
+                        if answered > warmup:
+                            rows.append((stamp, (rx.receive_ns - published[stamp]) * 1e-6,
+                                         (rx.receive_ns - rx.source_timestamp_ns) * 1e-6))
+
+                def sleep_until(t: float, done=lambda: False) -> bool:
+                    """Sleep on the command inbox's doorbell (no busy polling stealing the 2 cores from the
+                    planner), taking commands as they come, until ``done()`` (True) or the time ``t`` (False)."""
+                    while True:
+                        take_commands()
+                        if done():
+                            return True
+                        left = t - time.monotonic()
+                        if left <= 0:
+                            return False
+                        cmd_in.wake.wait(min(0.05, left))
+                        cmd_in.wake.clear()
+
+                while answered < periods + warmup:
                     if lockstep:
-                        stamp = (k + 1) * round(tau_s * 1e9)
+                        stamp = (answered + 1) * round(tau_s * 1e9)
                         sess.publish("clock", codec.new("rosgraph_msgs/msg/Clock", clock=codec.ns_to_time(stamp)))
                     else:
                         stamp = time.time_ns()
-                    att = sess.publish("robot_state", _state_msg(robot, stamp, base, q))
-                    give_up = time.monotonic() + 10.0
-                    while True:  # sleep on the inbox's doorbell: no busy polling stealing the 2 cores from the planner
-                        rx = cmd_in.try_recv()
-                        if rx is not None and codec.time_to_ns(rx.msg.state_stamp) == stamp:
-                            break
-                        if rx is not None:
-                            continue
-                        if time.monotonic() > give_up:
-                            raise RuntimeError(f"no command for the state at period {k}:\n{planner.output()[-3000:]}")
-                        cmd_in.wake.wait(0.05)
-                        cmd_in.wake.clear()
-                    latency_ms = (rx.receive_ns - att.source_timestamp_ns) * 1e-6
-                    wire_out_ms = (rx.receive_ns - rx.source_timestamp_ns) * 1e-6  # the planner's put -> here
-                    base, q = _integrate(robot, base, q, rx.msg.base_twist, rx.msg.joint_velocities, tau_s)
-                    while not lockstep and time.monotonic() < next_t:  # collect the stats meanwhile
-                        for st in stats_in.drain():
-                            solve_by_stamp[codec.time_to_ns(st.msg.state_stamp)] = (st.msg.solve_time_s * 1e3,
-                                                                                     int(st.msg.fallback))
-                        time.sleep(1e-3)
-                    if k >= warmup:
-                        rows.append((stamp, latency_ms, wire_out_ms))
+                    want = answered + 1
+                    published[stamp] = sess.publish("robot_state", _state_msg(robot, stamp, base, q)).source_timestamp_ns
+                    if per_period == 1 and not sleep_until(time.monotonic() + 10.0, lambda: answered >= want):
+                        raise RuntimeError(f"no command for the state at {stamp} ns:\n{planner.output()[-3000:]}")
+                    if not lockstep and ticks_since_cmd == per_period // 2:
+                        # the floor: half-way between two control instants, the planner idle
+                        sleep_until(t_tick + 0.5 * dt_s)
+                        rtt = _echo_round_trip_ms(sess, pong_in, ping, len(floor_ms))
+                        if rtt is not None and answered > warmup:
+                            floor_ms.append(rtt)
+                    ticks_since_cmd += 1
+                    base, q = _integrate(robot, base, q, u, qdot, dt_s)
+                    for st in stats_in.drain():
+                        solve_by_stamp[codec.time_to_ns(st.msg.state_stamp)] = (st.msg.solve_time_s * 1e3,
+                                                                                 int(st.msg.fallback))
+                    t_tick += dt_s
+                    if not lockstep:
+                        sleep_until(t_tick)
+                time.sleep(0.2)
                 for st in stats_in.drain():
                     solve_by_stamp[codec.time_to_ns(st.msg.state_stamp)] = (st.msg.solve_time_s * 1e3, int(st.msg.fallback))
                 node_figures = _planner_latency_figures(diag_in)
             finally:
+                echo.stop()
                 planner.stop()
     finally:
         router.stop()
@@ -142,15 +191,33 @@ def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = N
     solve = np.array([m[1] for m in matched])
     wire_out = np.array([m[3] for m in matched])
     over = lat - solve
+    floor = np.array(floor_ms) if floor_ms else np.array([math.nan])
 
     def fig(a):
         return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
 
     return {"periods": len(matched), "timing": timing, "scenario": scenario, "backend": backend or NmpcConfig().backend,
-            "planner_poll_s": poll_s if poll_s is not None else 0.0005, "ready_s": ready_s,
+            "stream_hz": 0.0 if per_period == 1 else per_period / tau_s,
+            "planner_poll_s": poll_s, "ready_s": ready_s,
             "fallbacks": int(sum(1 for m in matched if m[2] != 0)),
             "latency_ms": fig(lat), "solve_ms": fig(solve), "overhead_ms": fig(over), "wire_out_ms": fig(wire_out),
+            "floor_ms": fig(floor), "floor_samples": len(floor_ms),
+            "overhead_minus_floor_median_ms": float(np.median(over) - np.median(floor)),
             "planner_reports_us": node_figures}
+
+
+def _echo_round_trip_ms(sess, pong_in, ping, n: int, timeout_s: float = 5.0) -> float | None:
+    """A Command to the echo node and back (put -> answer received, wall clocks of this process), ms."""
+    ping.joint_velocities[0] = float(n)
+    sent_ns = sess.publish("bench/ping", ping).source_timestamp_ns
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for rx in pong_in.drain():
+            if rx.msg.joint_velocities[0] == n:
+                return (rx.receive_ns - sent_ns) * 1e-6
+        pong_in.wake.wait(0.05)
+        pong_in.wake.clear()
+    return None
 
 
 def _planner_latency_figures(diag_in) -> dict[str, float]:
@@ -168,17 +235,25 @@ def _planner_latency_figures(diag_in) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = bench_latency(args.periods, args.scenario, args.backend, args.poll_s, args.warmup, args.timing)
+    out = bench_latency(args.periods, args.scenario, args.backend, args.poll_s, args.warmup, args.timing, args.stream_hz)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    print(f"planner state-to-command latency over zenoh, {out['timing']}, scenario {out['scenario']}, backend {out['backend']}, "
-          f"{out['periods']} periods (planner poll {out['planner_poll_s'] * 1e3:.2f} ms; ready after {out['ready_s']:.1f} s)")
-    print(f"  {'ms':28s} {'median':>8s} {'p99':>8s} {'max':>8s}")
-    for name, key in (("state -> command latency", "latency_ms"), ("solve time (solver_stats)", "solve_ms"),
-                      ("latency - solve (overhead)", "overhead_ms"), ("  of which cmd put -> here", "wire_out_ms")):
+    stream = f"snapshots at {out['stream_hz']:g} Hz" if out["stream_hz"] else "one snapshot a period"
+    poll = "" if out["planner_poll_s"] is None else f"; planner poll {out['planner_poll_s'] * 1e3:.2f} ms"
+    print(f"planner state-to-command latency over zenoh, {out['timing']}, {stream}, scenario {out['scenario']}, "
+          f"backend {out['backend']}, {out['periods']} periods (ready after {out['ready_s']:.1f} s{poll})")
+    print(f"  {'ms':36s} {'median':>8s} {'p99':>8s} {'max':>8s}")
+    rows = [("state -> command latency", "latency_ms"), ("solve time (solver_stats)", "solve_ms"),
+            ("latency - solve (overhead)", "overhead_ms"), ("  of which cmd put -> here", "wire_out_ms")]
+    if out["floor_samples"]:
+        rows.append((f"floor: echo node round trip (n={out['floor_samples']})", "floor_ms"))
+    for name, key in rows:
         f = out[key]
-        print(f"  {name:28s} {f['median']:8.3f} {f['p99']:8.3f} {f['max']:8.3f}")
+        print(f"  {name:36s} {f['median']:8.3f} {f['p99']:8.3f} {f['max']:8.3f}")
+    if out["floor_samples"]:
+        print(f"  overhead - floor (medians): {out['overhead_minus_floor_median_ms']:.3f} ms (what the planner adds "
+              f"to the two hops)")
     r = out["planner_reports_us"]
     if r:
         print(f"  the planner's own figures (us, p50 / p99): state publication -> taken by its loop "
