@@ -171,6 +171,12 @@ def test_realtime_commands_watchdog_nan_and_description(start_node, test_session
         time.sleep(0.1)
     js = inbox.latest() or test_session.wait_for("joint_states")
     assert js.msg.velocity[0] == pytest.approx(0.2, abs=1e-3)
+    # the loop's latency figure: each command answered the newest joint state here, so its age
+    # on arrival is positive and well under a second (a unit slip would show as 1000x)
+    st = test_session.wait_for_diagnostics(
+        lambda s: s.name.endswith(": drives") and "state_to_command_arrival_us_p50" in diagnostics_values(s), 5.0)
+    assert st is not None
+    assert 0 < float(diagnostics_values(st)["state_to_command_arrival_us_p50"]) < 1e6
 
     # a NaN command is dropped and reported; the plant keeps running and keeps the held command
     test_session.publish("cmd", command(js.stamp_ns, qdot=(float("nan"),) + (0.0,) * 6, stamp_ns=time.time_ns()))

@@ -16,6 +16,14 @@ planner reports on ``solver_stats`` for the same state. The figure of interest i
 difference, the planner's and the wire's overhead: median and p99 (target: within 0.5 ms of
 the solve).
 
+``--stack``: the real stack instead (``launch_configs/realtime.yaml``: router, plant,
+estimator, planner, logger; scenario 1 to convergence, in real time), read back from its MCAP
+log and the plant's diagnostics: the whole loop's latency (a joint state's stamp to the
+arrival of the command answering it at the plant, the plant's own figure), the estimator's
+share (joint-state stamp to the snapshot's publication, per snapshot) and the solve (per
+command); the planner's state-to-command overhead is estimated as the loop's median minus
+the estimator's and the solve's.
+
 **The wire's floor, side by side.** An ``echo`` node (the same node runtime, no work) runs
 beside the planner on the same router; once a period, half-way between two control instants,
 this process sends it a Command and times the answer: the same two hops through the router
@@ -51,6 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="realtime (default): paced by the wall clock; lockstep: one snapshot a period back to "
                              "back on simulated time (the planner never idles: the warm path)")
     parser.add_argument("--warmup", type=int, default=5, help="first periods not counted (default 5)")
+    parser.add_argument("--stack", action="store_true",
+                        help="measure the real stack (launch_configs/realtime.yaml, scenario 1 to convergence) instead")
+    parser.add_argument("--out", default=None, help="--stack: where the run's log goes (default: a temporary folder)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -206,6 +217,46 @@ def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = N
             "planner_reports_us": node_figures}
 
 
+def bench_stack(out: Path | None = None) -> dict:
+    """The real stack in real time (see the module docstring); figures in ms."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from mmpc.msgs import codec, topics
+    from mmpc.paths import LAUNCH_DIR
+    from mmpc.runtime.testing import diagnostics_values as values_of
+    from mmpc.tools.scenarios import RunRequest, run_scenarios
+
+    out = Path(out) if out else Path(tempfile.mkdtemp(prefix="mmpc-bench-stack-"))
+    (r,) = run_scenarios([RunRequest("realtime", LAUNCH_DIR / "realtime.yaml")], out, figures=False)
+    if r.exit_code != 0:
+        raise RuntimeError(f"the realtime run failed ({r.stop}); its log: {r.log}")
+    name = {t: topics.topic(t).ros_name for t in ("robot_state", "solver_stats", "diagnostics")}
+    estimator_ms, solve_ms, loop = [], [], {}
+    with open(r.mcap, "rb") as f:
+        for _, channel, message, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=list(name.values())):
+            if channel.topic == name["robot_state"]:
+                estimator_ms.append((message.publish_time - codec.time_to_ns(msg.header.stamp)) * 1e-6)
+            elif channel.topic == name["solver_stats"]:
+                solve_ms.append(msg.solve_time_s * 1e3)
+            else:
+                for st in msg.status:
+                    v = values_of(st)
+                    if st.name.endswith(": drives") and "state_to_command_arrival_us_p50" in v:
+                        loop = {"median": float(v["state_to_command_arrival_us_p50"]) * 1e-3,
+                                "p99": float(v["state_to_command_arrival_us_p99"]) * 1e-3}
+    if not loop or not solve_ms:
+        raise RuntimeError(f"{r.mcap}: no loop latency in the plant's diagnostics, or no solver_stats")
+
+    def fig(a):
+        return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
+
+    est, solve = fig(estimator_ms), fig(solve_ms)
+    return {"mcap": str(r.mcap), "stop": r.stop, "commands": len(solve_ms), "loop_ms": loop, "estimator_ms": est,
+            "solve_ms": solve, "planner_overhead_estimate_ms": loop["median"] - est["median"] - solve["median"]}
+
+
 def _echo_round_trip_ms(sess, pong_in, ping, n: int, timeout_s: float = 5.0) -> float | None:
     """A Command to the echo node and back (put -> answer received, wall clocks of this process), ms."""
     ping.joint_velocities[0] = float(n)
@@ -235,6 +286,8 @@ def _planner_latency_figures(diag_in) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.stack:
+        return _run_stack(args)
     out = bench_latency(args.periods, args.scenario, args.backend, args.poll_s, args.warmup, args.timing, args.stream_hz)
     if args.json:
         print(json.dumps(out, indent=2))
@@ -263,6 +316,22 @@ def run(args: argparse.Namespace) -> int:
     print(f"  fallbacks: {out['fallbacks']};  target: overhead within 0.5 ms of the solve -> "
           f"median {'met' if out['overhead_ms']['median'] <= 0.5 else 'NOT met'}, "
           f"p99 {'met' if out['overhead_ms']['p99'] <= 0.5 else 'NOT met'}")
+    return 0
+
+
+def _run_stack(args: argparse.Namespace) -> int:
+    out = bench_stack(args.out)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"the real stack in real time (launch_configs/realtime.yaml): {out['commands']} commands, {out['stop']}")
+    print(f"  {'ms':58s} {'median':>8s} {'p99':>8s}")
+    for label, key in (("joint state stamp -> command at the plant (the whole loop)", "loop_ms"),
+                       ("  joint state stamp -> snapshot published (estimator)", "estimator_ms"),
+                       ("  solve time (solver_stats)", "solve_ms")):
+        print(f"  {label:58s} {out[key]['median']:8.3f} {out[key]['p99']:8.3f}")
+    print(f"  snapshot published -> command at the plant, minus the solve (medians subtracted): "
+          f"{out['planner_overhead_estimate_ms']:.3f} ms;  log: {out['mcap']}")
     return 0
 
 

@@ -5,7 +5,9 @@ Declared in one place (``setup``):
 - publishes ``clock``, ``robot_description`` (latched: once at start, and to every ``get``),
   ``joint_states``, ``base_pose_fix``, ``ground_truth/base_pose``, ``ground_truth/ee_pose``,
   ``diagnostics`` (by the runtime: statuses ``<instance>: drives`` and
-  ``<instance>: constraints``) and ``events`` (``watchdog`` when it trips);
+  ``<instance>: constraints``) and ``events`` (``watchdog`` when it trips); in realtime the
+  ``drives`` status carries ``state_to_command_arrival_us_p50/_p99``: the whole loop's latency,
+  from a joint state's stamp to the arrival of the command answering it (wall clock);
 - subscribes ``cmd`` (pulled by the timing loop, never in a callback);
 - parameters: :class:`mmpc.plant.params.PlantParams` (``mode`` and ``seed`` come from the
   launch file's ``timing`` and ``seed``).
@@ -19,9 +21,12 @@ calling the runtime's ``spin_once`` between steps for diagnostics and latched qu
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import sys
 import time
+
+import numpy as np
 
 from mmpc.msgs import codec, topics
 from mmpc.plant import wire
@@ -69,6 +74,9 @@ class PlantNode(Node):
             self._liveliness = self.session.liveliness().declare_subscriber(
                 topics.node_token_key("*", self.robot), zenoh.handlers.FifoChannel(256), history=True)
         self.stats = LoopStats()
+        # realtime: wall time from a joint state's stamp to the arrival of the command answering
+        # it (the whole loop: estimator, planner, two hops each way), us, the recent ones
+        self._loop_latency_us: collections.deque[float] = collections.deque(maxlen=2000)
         self._last_status = 0.0
         self._reported_trips = 0
         self._reported_rejections = 0
@@ -129,7 +137,10 @@ class PlantNode(Node):
         first = self.wait_for(self.cmd_in, timeout_s)  # woken by the arrival; serves queries meanwhile
         if first is None:
             return []
-        return [wire.command_from_msg(rx.msg, self.epoch_ns) for rx in [first, *self.cmd_in.drain()]]
+        received = [first, *self.cmd_in.drain()]
+        if not self.lockstep:  # stamps are wall-clock ns here
+            self._loop_latency_us.extend((rx.receive_ns - codec.time_to_ns(rx.msg.state_stamp)) * 1e-3 for rx in received)
+        return [wire.command_from_msg(rx.msg, self.epoch_ns) for rx in received]
 
     def answering_nodes_up(self) -> bool:
         if self._liveliness is None:
@@ -172,6 +183,10 @@ class PlantNode(Node):
             level, msg = diag.OK, "following commands"
         drives = {k: v for k, v in st.items() if not k.startswith("violation.")}
         drives.update(self.stats.as_status())
+        if self._loop_latency_us:
+            a = np.fromiter(self._loop_latency_us, float)
+            drives.update({"state_to_command_arrival_us_p50": f"{np.percentile(a, 50):.0f}",
+                           "state_to_command_arrival_us_p99": f"{np.percentile(a, 99):.0f}"})
         self.report("drives", level, msg, drives)
         violations = {k: v for k, v in st.items() if k.startswith("violation.")}
         violated = sorted({k.split(".")[1] for k, v in violations.items() if k.endswith(".steps") and v})
