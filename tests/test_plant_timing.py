@@ -89,6 +89,34 @@ def test_lockstep_waits_for_a_slow_planner():
     assert stream(slow[2]) == stream(fast[2])
 
 
+class EstimatorLikeIO(FakeIO):
+    """Answers a joint state only once a base-pose fix has been published, as the estimator
+    (and so the planner) can only then have a state."""
+
+    def __init__(self, clock: FakeClock, delay_s: float) -> None:
+        super().__init__(clock, delay_s)
+        self.fix_seen = False
+
+    def publish(self, out) -> None:
+        self.fix_seen = self.fix_seen or bool(out.base_fixes)
+        if out.joint_state is not None and not self.fix_seen:
+            self.joint_states.append(out.joint_state)
+            return
+        super().publish(out)
+
+
+def test_lockstep_does_not_wait_at_instants_before_the_first_fix_is_out():
+    clock = FakeClock()
+    io = EstimatorLikeIO(clock, delay_s=0.01)
+    p = PlantParams(mode="lockstep", fix_latency_s=0.2)  # the fix of t = 0 leaves at 0.2 s
+    with PlantSim(p, START, model=cached_robot("paper")) as sim:
+        stats = run_lockstep(sim, io, lambda: False, stop_after_s=5 * p.tau_s, wall=clock)
+        status = sim.status()
+    # instants 0 and 0.15 s stepped at once (nothing could answer them), 0.3 s on answered
+    assert stats.lockstep_timeouts == 0 and stats.wait_wall_s == pytest.approx(3 * 0.01)
+    assert status["commands.accepted"] == 3 and status["commands.rejected"] == 0
+
+
 def test_lockstep_publishes_instant_0_once_the_answering_nodes_are_up():
     status, stats, io = lockstep(delay_s=0.01, ready_after_s=7.0)
     assert io.published_at[0] >= 7.0

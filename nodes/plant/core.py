@@ -275,6 +275,7 @@ class PlantSim:
         self.n_steps = 0
         self._js_schedule.next_ns = self._fix_schedule.next_ns = 0
         self._fix_delay = DelayLine(round(self.params.fix_latency_s * 1e9))
+        self.fixes_published = 0  # base-pose fixes out so far (a fix with latency leaves late)
         self._state = self._read_state()
         p, _ = self._link_frame(self._base_link)
         expected = (initial.x_m, initial.y_m, self.model.base_height_m)
@@ -409,6 +410,7 @@ class PlantSim:
         if self._fix_schedule.due(t):
             self._fix_delay.push(self._fix_sample(t))
         out.base_fixes = self._fix_delay.pop_due(t)
+        self.fixes_published += len(out.base_fixes)
         return out
 
     def _joint_state_sample(self, t_ns: int) -> JointStateSample:

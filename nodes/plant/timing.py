@@ -63,7 +63,12 @@ def _stop_time_reached(sim: PlantSim, stop_after_ns: int | None) -> bool:
 def run_lockstep(sim: PlantSim, io: PlantIO, should_stop: Callable[[], bool],
                  stop_after_s: float | None = None, stats: LoopStats | None = None,
                  wall: Callable[[], float] = time.monotonic) -> LoopStats:
-    """Lockstep until ``should_stop()`` or ``stop_after_s`` of simulation time."""
+    """Lockstep until ``should_stop()`` or ``stop_after_s`` of simulation time.
+
+    At each control instant the plant waits (up to ``lockstep_timeout_s``) for the command
+    answering that instant's joint state, then steps one period; instants before the first
+    base-pose fix is out (``fix_latency_s`` > 0) are not waited for: no estimate exists yet.
+    """
     p, stats = sim.params, stats or LoopStats()
     stop_ns = None if stop_after_s is None else round(stop_after_s * 1e9)
     t_wait = wall()
@@ -76,7 +81,9 @@ def run_lockstep(sim: PlantSim, io: PlantIO, should_stop: Callable[[], bool],
         awaited = sim.t_ns
         t_wait = wall()
         deadline = t_wait + (p.lockstep_first_timeout_s if sim.n_steps == 0 else p.lockstep_timeout_s)
-        answered = False
+        # no state estimate can exist before the first pose fix is out (fix_latency_s > 0 delays
+        # it past the first instants): nothing answers those, so they are not waited for
+        answered = sim.fixes_published == 0
         while not answered and not should_stop():
             now = wall()
             if now >= deadline:
