@@ -83,8 +83,8 @@ class EstimatorNode(Node):
         now = self.now_ns()
         snap = self.core.on_joint_state(*messages.joint_state_fields(rx.msg), received_ns=now, source=rx.gid)
         if snap is not None:
-            self.out_state.put(messages.robot_state(snap))
-            self._latency_ns.append(time.time_ns() - rx.receive_ns)
+            sent = self.out_state.put(messages.robot_state(snap), hand_off=True)  # the control path first
+            self._latency_ns.append(sent.source_timestamp_ns - rx.receive_ns)
             self.out_odom.put(messages.odometry(snap, self.model.base_height_m))
             self.out_ee.put(messages.ee_pose(snap))
             if self.out_tf is not None:

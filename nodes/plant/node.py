@@ -128,7 +128,7 @@ class PlantNode(Node):
         for fix in out.base_fixes:  # an instant's fixes before its joint state (the estimator relies on it)
             self.pub_fix.put(wire.fix_msg(fix, e))
         if out.joint_state is not None:
-            self.pub_joints.put(wire.joint_state_msg(out.joint_state, e))
+            self.pub_joints.put(wire.joint_state_msg(out.joint_state, e), hand_off=True)  # before physics goes on
         if out.base_truth is not None:
             self.pub_base_truth.put(wire.pose_msg(out.base_truth, e))
             self.pub_ee_truth.put(wire.pose_msg(out.ee_truth, e))

@@ -32,6 +32,14 @@ _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionC
 
 Overflow = Literal["drop_oldest", "block"]
 
+#: How long ``Outbox.put(..., hand_off=True)`` sleeps after the put, s: it lets this process's
+#: zenoh I/O threads send the sample before the caller goes on with its own work. A Python
+#: thread that keeps the CPU and the GIL right after ``put()`` delays the sample's departure
+#: by about as long as it keeps them (measured with raw zenoh through a router, 2 ms of work
+#: after the put: one-way 1.39 ms median instead of 0.46 ms; with this 0.1 ms sleep: 0.49 ms).
+#: For the control path (the plant's joint states, the estimator's snapshot, the command).
+HAND_OFF_S = 1e-4
+
 
 def as_topic(t: str | Topic) -> Topic:
     return t if isinstance(t, Topic) else lookup_topic(t)
@@ -55,12 +63,19 @@ class Outbox:
         if self.topic.latched:
             self._queryable = session.declare_queryable(self.key, zenoh.handlers.FifoChannel(64), complete=True)
 
-    def put(self, msg: Any) -> codec.Attachment:
-        """Encode and publish ``msg`` (its type must be the topic's); returns the attachment sent."""
+    def put(self, msg: Any, *, hand_off: bool = False) -> codec.Attachment:
+        """Encode and publish ``msg`` (its type must be the topic's); returns the attachment sent.
+
+        ``hand_off``: then sleep :data:`HAND_OFF_S`, so that the sample leaves before the
+        caller's next piece of work (for samples on the control path).
+        """
         if getattr(msg, "__msgtype__", None) != self.topic.type:
             raise MessageError(f"topic '{self.topic.name}' carries {self.topic.type}, "
                                f"not {getattr(msg, '__msgtype__', type(msg).__name__)}")
-        return self.put_payload(codec.encode(msg))
+        att = self.put_payload(codec.encode(msg))
+        if hand_off:
+            time.sleep(HAND_OFF_S)
+        return att
 
     def put_payload(self, payload: bytes, *, sequence_number: int | None = None) -> codec.Attachment:
         """Publish already-encoded CDR bytes with a fresh attachment.
