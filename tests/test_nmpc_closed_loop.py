@@ -84,7 +84,9 @@ def test_box_margin_keeps_the_plant_inside_the_box(robot, scenarios):
     p_ref, R_ref = np.array([0.0, 0.0, 0.2]), rot_zyx(0.0, 0.0, 2.5)
     lowest = {}
     for name, margin in (("margin", NmpcConfig().ee_box_margin_m), ("none", (0.0, 0.0, 0.0))):
-        nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, ee_box_margin_m=margin))
+        # (the floor's extra margin is for the realtime plant's drives; off here, to test the Euler one)
+        nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, ee_box_margin_m=margin,
+                                      ee_box_floor_margin_m=0.0))
         plant = KinematicPlant(robot, s.initial_base_pose, s.initial_q)
         z = []
         for _ in range(60):

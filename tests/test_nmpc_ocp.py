@@ -86,11 +86,15 @@ def test_constraints_in_stage_order_with_the_model(ocp):
         lb.append(np.zeros(NX))
         expected.append(ocp.H @ U[k][0:3])
         lb.append(np.full(4, -ocp.omega_max_rad_s))
+        M = ocp.config.singularity_substeps                 # (15e) between the stages
+        for j in range(1, M):
+            expected.append([ocp.robot.manipulability(X[k][12:19] + j / M * ocp.config.tau_s * U[k][3:10])])
+            lb.append([ocp.config.singularity_margin_factor * ocp.config.eps_manipulability])
         if k >= 1:
             expected.append([ocp.robot.manipulability(X[k][12:19])])
-            lb.append([ocp.config.eps_manipulability])
+            lb.append([ocp.config.singularity_margin_factor * ocp.config.eps_manipulability])
     expected.append([ocp.robot.manipulability(X[ocp.N][12:19])])
-    lb.append([ocp.config.eps_manipulability])
+    lb.append([ocp.config.singularity_margin_factor * ocp.config.eps_manipulability])
     np.testing.assert_allclose(g, np.concatenate(expected), rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(nlp["lbg"], np.concatenate(lb))
     assert len(g) == sum(NX for _ in range(ocp.N)) + sum(ocp.ng_stage)
@@ -104,7 +108,8 @@ def test_variable_bounds(ocp):
     np.testing.assert_array_equal(ocp.lbw[x1][12:19], ocp.q_lower)
     np.testing.assert_array_equal(ocp.ubw[x1][12:19], ocp.q_upper)
     np.testing.assert_allclose(ocp.ubw[x1][0:3], np.asarray(cfg.ee_box_upper_m) - np.asarray(cfg.ee_box_margin_m))
-    np.testing.assert_allclose(ocp.lbw[x1][0:3], np.asarray(cfg.ee_box_lower_m) + np.asarray(cfg.ee_box_margin_m))
+    np.testing.assert_allclose(ocp.lbw[x1][0:3], np.asarray(cfg.ee_box_lower_m) + np.asarray(cfg.ee_box_margin_m)
+                               + [0.0, 0.0, cfg.ee_box_floor_margin_m])
     np.testing.assert_array_equal(ocp.ubw[u0][3:10], ocp.qdot_max_rad_s)
     assert np.all(np.isinf(ocp.ubw[u0][0:3])) and np.all(np.isinf(ocp.ubw[x1][3:12]))
     lbw, ubw = ocp.lbw.copy(), ocp.ubw.copy()
@@ -169,9 +174,11 @@ def test_config_defaults_are_the_paper_and_validated():
     np.testing.assert_array_equal(cfg.S_theta_diag, np.full(9, 15.0))
     np.testing.assert_array_equal(cfg.R_diag, np.ones(10))
     assert cfg.ee_box_upper_m == (3.0, 3.0, 1.43) and cfg.ee_box_lower_m == (-3.0, -3.0, 0.4)
+    assert cfg.eps_manipulability == 1e-6 and cfg.singularity_threshold == 2e-6  # the OCP's, with its margin
     assert NmpcConfig(Q_p=(1.0, 2.0, 3.0)).Q_p_diag.tolist() == [1.0, 2.0, 3.0]
     for bad in ({"horizon": 0}, {"tau_s": -1.0}, {"R": 0.0}, {"Q_p": (1.0, 2.0)}, {"backend": "fatrop"},
-                {"ee_box_margin_m": (4.0, 0.0, 0.0)}, {"time_budget_s": 0.0}):
+                {"ee_box_margin_m": (4.0, 0.0, 0.0)}, {"time_budget_s": 0.0}, {"singularity_margin_factor": 0.5},
+                {"ee_box_floor_margin_m": -0.01}, {"ee_box_floor_margin_m": 1.1}):
         with pytest.raises(ConfigError):
             NmpcConfig(**bad)
     with pytest.raises(ConfigError):

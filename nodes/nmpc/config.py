@@ -39,8 +39,25 @@ class NmpcConfig:
                                      limits (measured, see tests/test_nmpc_ocp.py), so a
                                      predicted position inside the tightened box lands inside
                                      the real box at the plant
+      ee_box_floor_margin_m          the box's floor (lower z face) is backed off by this more:
+                                     braking a downward motion, a torque-limited drive works
+                                     against gravity and lags its command (the shoulder, arm
+                                     stretched out: 13 mm below the exact kinematics, measured);
+                                     the upper face cannot take more (the scenarios start 10 mm
+                                     under it and can only descend 3.8 mm in one period)
       eps_manipulability             threshold of the singularity constraint det(J J^T) >= eps
-                                     (eq. 15e, with the 6x7 geometric Jacobian); see README
+                                     (eq. 15e, with the 6x7 geometric Jacobian); see README.
+                                     The plant's monitor counts a violation below this.
+      singularity_margin_factor      the OCP imposes det(J J^T) >= factor * eps on its predicted
+                                     stages (the box's margin, for (15e)): the constraint is
+                                     sampled and the realtime plant lags the model (command
+                                     latency, drives), so a plan riding exactly on eps puts the
+                                     plant below it; 1 = the paper's constraint. Below every
+                                     start (4.7e-6): see README
+      singularity_substeps           (15e) is also imposed between the stages, at q_k + (j/M) tau
+                                     qdot_k, j = 1..M-1 (the joints move on straight lines):
+                                     near a singular set det(J J^T) can dip for 40 ms between
+                                     two samples that both meet it; 1 = at the stages only
       singularity_form               "det": det(J J^T) >= eps (the paper's form), "log_det":
                                      log det(J J^T) >= log eps (same set, better scaled)
     Solution:
@@ -79,7 +96,10 @@ class NmpcConfig:
     ee_box_lower_m: tuple[float, float, float] = (-3.0, -3.0, 0.4)
     ee_box_upper_m: tuple[float, float, float] = (3.0, 3.0, 1.43)
     ee_box_margin_m: tuple[float, float, float] = (0.013, 0.013, 0.007)
+    ee_box_floor_margin_m: float = 0.013
     eps_manipulability: float = 1e-6
+    singularity_margin_factor: float = 2.0
+    singularity_substeps: int = 4
     singularity_form: Literal["det", "log_det"] = "det"
     # --- the solver
     backend: Backend = "rti"
@@ -108,7 +128,7 @@ class NmpcConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise bad(name, "a finite number > 0")
-        for name in ("horizon", "rti_iterations", "qp_max_iter", "max_iter"):
+        for name in ("horizon", "rti_iterations", "qp_max_iter", "max_iter", "singularity_substeps"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise bad(name, "an integer >= 1")
@@ -116,6 +136,9 @@ class NmpcConfig:
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise bad(name, "a number > 0 (s) or None")
+        if not (isinstance(self.singularity_margin_factor, (int, float)) and math.isfinite(self.singularity_margin_factor)
+                and self.singularity_margin_factor >= 1.0):
+            raise bad("singularity_margin_factor", "a finite number >= 1")
         if not 0.0 < self.half_turn_threshold_rad < math.pi:
             raise bad("half_turn_threshold_rad", "a number in (0, pi)")
         if self.backend not in BACKENDS:
@@ -129,6 +152,10 @@ class NmpcConfig:
             raise bad("ee_box_lower_m", "three finite numbers each for the box and its margin")
         if np.any(margin < 0) or np.any(lo + margin >= hi - margin):
             raise bad("ee_box_margin_m", "margins >= 0 that leave a non-empty box")
+        floor = self.ee_box_floor_margin_m
+        if not (isinstance(floor, (int, float)) and math.isfinite(floor) and floor >= 0
+                and lo[2] + margin[2] + floor < hi[2] - margin[2]):
+            raise bad("ee_box_floor_margin_m", "a margin >= 0 that leaves a non-empty box")
 
     def _diag(self, name: str, n: int) -> np.ndarray:
         v = getattr(self, name)
@@ -136,6 +163,19 @@ class NmpcConfig:
         if d.shape != (n,) or not np.all(np.isfinite(d)):
             raise ConfigError(f"NmpcConfig '{name}': expected a scalar or {n} finite numbers, got {v!r}")
         return d
+
+    @property
+    def ee_box_backed_off_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) of the box the OCP imposes on its predicted stages: the margins applied."""
+        margin = np.asarray(self.ee_box_margin_m, float)
+        lower = np.asarray(self.ee_box_lower_m, float) + margin
+        lower[2] += self.ee_box_floor_margin_m
+        return lower, np.asarray(self.ee_box_upper_m, float) - margin
+
+    @property
+    def singularity_threshold(self) -> float:
+        """det(J J^T) the OCP imposes on its predicted stages: singularity_margin_factor * eps."""
+        return self.singularity_margin_factor * self.eps_manipulability
 
     # weights as diagonals (eq. 13)
     @property

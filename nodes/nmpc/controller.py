@@ -13,7 +13,8 @@ Failure handling (``result.fallback``):
 - ``none``: the solver's first control, checked against U (|H u|_inf <= omega_max,
   |qdot|_inf <= qdot_max) and clipped onto it if it is outside by no more than
   ``command_tol`` (relative; ``result.clipped``), else the solve counts as failed;
-- the command must also keep det(J J^T) >= eps at the next instant (exact joint integration),
+- the command must also keep det(J J^T) >= the OCP's threshold (``singularity_margin_factor``
+  * eps) at the next instant (exact joint integration),
   or raise it; else the solve counts as failed (``Status.SINGULAR_STEP``);
 - ``shifted``: the solve failed or overran ``time_budget_s``: the next control of the last
   good solution, if the rest of that plan, simulated from the measured state with the
@@ -163,6 +164,7 @@ class Nmpc:
         else:
             self._shift_guess()
         ocp.set_initial_state(self._lbw, self._ubw, x_hat)
+        self._set_first_substep_bounds(x_hat)
         self._w[ocp.x_slice(0)] = x_hat
         p = ocp.parameters(p_ref, R_ref)
         budget = cfg.time_budget_s
@@ -177,7 +179,7 @@ class Nmpc:
                 status, text = Status.OUTSIDE_U, f"command outside U by {violation:.3g} (relative)"
             clipped = violation > 0.0
         if status == Status.SOLVED and not self._step_keeps_manipulability(x_hat, u_cmd):
-            status, text = Status.SINGULAR_STEP, "command would take det(J J^T) below eps at the next instant"
+            status, text = Status.SINGULAR_STEP, "command would take det(J J^T) below the OCP's threshold at the next instant"
         if status != Status.SOLVED:
             return self._fallback(t0, status, text, out, x_hat, measured, p_ref, R_ref, cold, seeded)
         # success: keep the solution as the warm start and as the plan for the fallback
@@ -241,6 +243,17 @@ class Nmpc:
         u = scale_to_wheel_limit(ocp.H, u, ocp.omega_max_rad_s * (1.0 - 1e-12))
         return np.concatenate([u, qdot]), violation
 
+    def _first_period_floor(self, c0: float) -> float:
+        """Lower bound of (15e) inside the first period: c_min, or, from a state already under
+        it, that state's value (do not go lower; x_1 must still reach c_min)."""
+        c_min = self.ocp.c_min
+        return c_min if c0 >= c_min else c0 - 1e-6 * abs(c_min)
+
+    def _set_first_substep_bounds(self, x_hat: np.ndarray) -> None:
+        rows = self.ocp.first_substep_rows
+        if rows.size:
+            self.backend.lbg[rows] = self._first_period_floor(float(self.ocp.sx.singularity(x_hat[12:19])))
+
     def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
         """Does the command keep the singularity constraint (15e) at the next instant?
 
@@ -248,13 +261,20 @@ class Nmpc:
         not the model's. A real-time iteration cut off by its time budget can return a first
         control that its linearisation accepted but the nonlinear constraint does not; the
         fallback answers instead. A command that raises det(J J^T) is always accepted (the
-        robot may start below the threshold, or be pushed there)."""
+        robot may start below the threshold, or be pushed there). The same between the two
+        instants, at the OCP's substeps."""
         ocp = self.ocp
         sing = ocp.sx.singularity
         q0 = x_hat[12:19]
         q1 = q0 + self.config.tau_s * u_cmd[3:10]
         c0, c1 = float(sing(q0)), float(sing(q1))
         slack = 1e-6 * abs(ocp.c_min)        # solver tolerance on an active constraint
+        M = self.config.singularity_substeps  # and between: the joints move on a straight line
+        floor = self._first_period_floor(c0)
+        for j in range(1, M):
+            c = float(sing(q0 + (j / M) * (q1 - q0)))
+            if c < floor - slack and c < c0:
+                return False
         return c1 >= ocp.c_min - slack or c1 >= c0
 
     def _tail_feasible(self, x_hat: np.ndarray, U_tail: np.ndarray) -> bool:
@@ -262,9 +282,15 @@ class Nmpc:
         ocp, cfg = self.ocp, self.config
         x = x_hat
         sing = ocp.sx.singularity
+        M = cfg.singularity_substeps
+        floor = self._first_period_floor(float(sing(x_hat[12:19])))
         for u in U_tail:
             if self._command_in_U(u)[0] is None:
                 return False
+            q0 = x[12:19]
+            if any(float(sing(q0 + (j * cfg.tau_s / M) * u[3:10])) < floor for j in range(1, M)):
+                return False
+            floor = ocp.c_min
             x = np.asarray(self._predict(x, u, cfg.tau_s)).ravel()
             q, p = x[12:19], x[0:3]
             if np.any(q < ocp.q_lower) or np.any(q > ocp.q_upper):

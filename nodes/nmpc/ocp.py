@@ -20,9 +20,12 @@ solvers need (per stage: the dynamics defect, then that stage's path constraints
 Departures from the paper, all in robot.md or the README:
 - (15e) uses the 6x7 geometric Jacobian J (J_a J_a^T of the paper is singular), and it is
   imposed on the predicted stages k = 1..N only: x_0 is measured, not decided, and the
-  start of every scenario sits just above any useful threshold (det ~ 4.7e-6).
+  start of every scenario sits just above any useful threshold (det ~ 4.7e-6); and with a
+  margin, det >= ``singularity_margin_factor`` * eps (the plant's monitor keeps eps); and
+  between the stages too, at ``singularity_substeps`` points of each period.
 - (15c) the ee box is imposed on the predicted stages, backed off by ``ee_box_margin_m``
-  (the Euler model's worst one-step error), so the plant stays inside the real box.
+  (the Euler model's worst one-step error) and its floor by ``ee_box_floor_margin_m`` more
+  (the drives' lag braking against gravity), so the plant stays inside the real box.
 - the base yaw is a 20th state (robot.md item 5), unconstrained.
 """
 from __future__ import annotations
@@ -81,14 +84,16 @@ class NmpcOcp:
         self.omega_max_rad_s = float(robot.omega_max_rad_s)
         self.qdot_max_rad_s = np.asarray(robot.qdot_max_rad_s, float)
         self.q_lower, self.q_upper = np.asarray(robot.q_lower, float), np.asarray(robot.q_upper, float)
-        margin = np.asarray(config.ee_box_margin_m, float)
-        self.box_lower_m = np.asarray(config.ee_box_lower_m, float) + margin   # (15c), backed off
-        self.box_upper_m = np.asarray(config.ee_box_upper_m, float) - margin
-        eps = config.eps_manipulability
+        self.box_lower_m, self.box_upper_m = config.ee_box_backed_off_m        # (15c), backed off
+        eps = config.singularity_threshold          # (15e) with its margin: factor * eps
         self.c_min = float(np.log(eps)) if config.singularity_form == "log_det" else eps
         self.sx = self._stage_functions_sx()
         self.lbw, self.ubw = self._variable_bounds()
-        self.ng_stage = [4] + [5] * (N - 1) + [1]   # path constraints per stage (for hpipm)
+        n_sub = config.singularity_substeps - 1
+        self.ng_stage = [4 + n_sub] + [5 + n_sub] * (N - 1) + [1]   # path constraints per stage (for hpipm)
+        # rows of g of the singularity constraint between x_0 and x_1: their lower bound is set per
+        # solve (the controller: not below the measured state's value, if that is under c_min)
+        self.first_substep_rows = np.arange(NX + 4, NX + 4 + n_sub)
 
     # ------------------------------------------------------------------ layout
     def x_slice(self, k: int) -> slice:
@@ -168,7 +173,12 @@ class NmpcOcp:
         # --- path constraints on the controls (15d): U_mr, |H u|_inf <= omega_max (eq. 2)
         for k in range(N):
             stages.path(k, ca.mtimes(ca.DM(self.H), U[k][0:3]), -self.omega_max_rad_s, self.omega_max_rad_s)
-        # --- singularity (15e), corrected: det(J J^T) >= eps on the predicted stages
+        # --- singularity (15e) between the stages: the joints move on straight lines in a period
+        M = self.config.singularity_substeps
+        for k in range(N):
+            for j in range(1, M):
+                stages.path(k, fns.singularity(X[k][12:19] + (j * tau / M) * U[k][3:10]), self.c_min, _INF)
+        # --- singularity (15e), corrected: det(J J^T) >= factor * eps on the predicted stages
         for k in range(1, N + 1):
             stages.path(k, fns.singularity(X[k][12:19]), self.c_min, _INF)
         return stages.emit()
