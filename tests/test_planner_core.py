@@ -329,3 +329,43 @@ def test_the_command_path_leaves_the_assessment_for_after_the_put():
     assert (done.position_error_m, done.orientation_error, done.converged) == \
         (ref.position_error_m, ref.orientation_error, ref.converged)
     assert core.assess(done) is done  # assessing twice changes nothing (no second "converged")
+
+
+def test_realtime_feedback_is_moved_forward_by_the_measured_latency():
+    """The plant runs the last command until the new one arrives: with ``latency_compensation``
+    the NMPC gets the measured state with that command held for the median state-to-release
+    time plus ``latency_extra_s`` (exact joint and base integration, the pose by the FK);
+    the errors stay those at the measured state, and without a recent command nothing moves."""
+    from mmpc.nmpc.closed_loop import integrate_base_pose
+
+    params = PlannerParams()
+    ctrl = StandIn(answer=StandInResult(np.array([0.02, -0.01, 0.03]), np.linspace(-0.5, 0.5, 7)))
+    core = PlannerCore(params, controller=ctrl, latency_compensation=True)
+    t = 1_000_000_000
+    step = core.step(snapshot(t), now_ns=t)
+    assert step.latency_compensation_s == 0.0 and not step.guard  # nothing measured yet
+    np.testing.assert_array_equal(ctrl.calls[-1][0].q, snapshot(t).q)
+    assert core.release_problem(step, now_ns=t + 10_000_000) is None   # released 10 ms after the stamp
+    s1 = snapshot(t + TAU_NS)
+    step = core.step(s1, now_ns=t + TAU_NS)
+    dt = 0.010 + params.latency_extra_s
+    assert step.latency_compensation_s == pytest.approx(dt)
+    measured = ctrl.calls[-1][0]
+    base1 = integrate_base_pose(s1.base_pose, ctrl.answer.u, dt)
+    q1 = s1.q + dt * ctrl.answer.qdot
+    p1, R1 = cached_robot("paper").fk_world_ee(base1, q1)
+    np.testing.assert_allclose(measured.base_pose, base1, atol=1e-12)
+    np.testing.assert_allclose(measured.q, q1, atol=1e-12)
+    np.testing.assert_allclose(measured.p_world_ee, p1, atol=1e-9)
+    np.testing.assert_allclose(measured.R_world_ee, R1, atol=1e-9)
+    np.testing.assert_array_equal(step.p_world_ee_measured, s1.p_world_ee)  # the errors: at the measured state
+    # the last command answered a state more than 1.5 tau old (the plant's watchdog stops it): none held
+    core.release_problem(step, now_ns=t + TAU_NS + 10_000_000)
+    step = core.step(snapshot(t + 3 * TAU_NS), now_ns=t + 3 * TAU_NS)
+    assert step.latency_compensation_s == 0.0
+    np.testing.assert_array_equal(ctrl.calls[-1][0].q, snapshot(t).q)
+    # lockstep (the default of the core): the plant waits for the command, no compensation
+    core, ctrl = make_core()
+    step = core.step(snapshot(t), now_ns=t)
+    core.release_problem(step, now_ns=t + 10_000_000)
+    assert core.step(snapshot(t + TAU_NS), now_ns=t + TAU_NS).latency_compensation_s == 0.0

@@ -95,7 +95,9 @@ def goal_of_scenario(n: int) -> Goal:
 # --------------------------------------------------------------------------- tests
 def test_answers_a_state_with_a_command_in_U_that_lowers_the_cost(start_node, test_session):
     subscribe_outputs(test_session)
-    start_node("planner", params={"scenario": 2}, ready_timeout_s=READY_S)
+    # without the latency compensation, so that x_0 of the predicted path is the measured state
+    # exactly (the compensation is tested in test_planner_core)
+    start_node("planner", params={"scenario": 2, "latency_compensation": False}, ready_timeout_s=READY_S)
     s = load_scenarios()[2]
     goal = goal_of_scenario(2)
     base, q = s.initial_base_pose, s.initial_q

@@ -11,6 +11,13 @@
 2. builds the feedback of Section 3 from the measured pose: p = p_world_ee, and the
    orientation as the paper's 9-vector theta = f(R_world_ee), eq. (4), projected onto SO(3)
    (an estimator's R is a rotation up to rounding; one far from it is refused);
+   In realtime (``latency_compensation``) the feedback is moved forward by the expected
+   latency: the plant applies a command only when it arrives (the solve plus the transport
+   after the state's stamp) and runs the previous one until then, so the state the new
+   command starts from is the measured one with the last command held for that time
+   (exact joint and base integration, the end-effector pose moved by the forward
+   kinematics' increment; :meth:`PlannerCore.compensated`). The latency is the median of
+   the last few measured state-to-release times plus ``latency_extra_s``;
 3. solves the OCP of eq. (15) with the NMPC core (its fallback on failure or overrun is
    used as is: ``shifted`` tail or ``zero``), counts deadline misses (solve time above the
    budget), and checks once more that the command lies in U before it leaves;
@@ -26,6 +33,7 @@ A rejected reference leaves the previous goal in place and says why.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 
 import math
@@ -41,6 +49,7 @@ from mmpc.model.pose import (mat_from_vec9, orientation_error_metric, project_so
 from mmpc.model.robot import RobotModel, cached_robot
 from mmpc.model.scenarios import load_scenarios, parse_number
 from mmpc.nmpc.backends import Status
+from mmpc.nmpc.closed_loop import integrate_base_pose
 from mmpc.nmpc.controller import Fallback, MeasuredState, Nmpc, NmpcResult
 from mmpc.planner.params import PlannerParams
 
@@ -51,6 +60,8 @@ NS_PER_S = 1_000_000_000
 #: A snapshot at most this fraction of tau before a control instant (and less than half the
 #: spacing of the snapshots) counts as at the instant: see :meth:`PlannerCore.due`.
 EARLY_FRACTION_OF_TAU = 0.1
+#: The latency compensation uses the median of this many last state-to-release times.
+LATENCY_WINDOW = 15
 
 
 # --------------------------------------------------------------------------- inputs
@@ -126,6 +137,7 @@ class PlannerStep:
     result: NmpcResult            # the NMPC's whole answer (its predicted horizon is computed on demand)
     guard: str = ""               # non-empty when the planner replaced the NMPC's command (why)
     p_world_ee_measured: np.ndarray | None = None  # (3,) the feedback position
+    latency_compensation_s: float = 0.0  # the feedback was moved forward by this (the last command held)
     assessed: bool = False        # errors and convergence filled in (PlannerCore.assess)
 
     @property
@@ -175,8 +187,14 @@ class PlannerCore:
 
     def __init__(self, params: PlannerParams, *, controller: Controller | None = None,
                  first_goal: Goal | None = None, robot: RobotModel | None = None,
-                 refuse_future: bool = True, wall_clock_budgets: bool = True) -> None:
+                 refuse_future: bool = True, wall_clock_budgets: bool = True,
+                 latency_compensation: bool = False) -> None:
         self.params = params
+        # realtime only (the node passes params.latency_compensation there): in lockstep the plant
+        # waits for the command at the instant, there is no latency to make up for
+        self.latency_compensation = latency_compensation
+        self._latencies_ns: collections.deque[int] = collections.deque(maxlen=LATENCY_WINDOW)
+        self._released: tuple[int, np.ndarray, np.ndarray] | None = None  # (state stamp, u, qdot) last sent
         # a state stamped far ahead of "now" means the clocks disagree (realtime); in lockstep it
         # only means the `clock` sample has not arrived yet (no order across topics): not refused
         self.refuse_future = refuse_future
@@ -326,8 +344,36 @@ class PlannerCore:
         if bad:
             return self._skip(Skipped(state.stamp_ns, "bad_state", bad))
         self._advance_instant(state.stamp_ns)
-        result = self.controller.solve(self._measured(state, R_meas), (self.goal.p_world_ee, self.goal.R_world_ee))
-        return self._step_from(state, R_meas, result)
+        measured, ahead_s = self.compensated(self._measured(state, R_meas), state.stamp_ns)
+        result = self.controller.solve(measured, (self.goal.p_world_ee, self.goal.R_world_ee))
+        return dataclasses.replace(self._step_from(state, R_meas, result), latency_compensation_s=ahead_s)
+
+    def expected_latency_s(self) -> float:
+        """Expected time from a state's stamp to its command taking over at the plant: the median
+        of the last measured state-to-release times plus ``latency_extra_s`` (0 before any)."""
+        if not self._latencies_ns:
+            return 0.0
+        return min(float(np.median(self._latencies_ns)) * 1e-9 + self.params.latency_extra_s, self.params.tau_s)
+
+    def compensated(self, measured: MeasuredState, stamp_ns: int) -> tuple[MeasuredState, float]:
+        """The state when the command now solved takes over: ``measured`` with the command the
+        plant runs now (the last one sent, if it answered the previous instant; else the plant
+        is at rest or stopping: none) held for :meth:`expected_latency_s`. (state, seconds ahead)."""
+        if not self.latency_compensation or self._released is None:
+            return measured, 0.0
+        sent_ns, u, qdot = self._released
+        dt = self.expected_latency_s()
+        if dt <= 0.0 or not 0 < stamp_ns - sent_ns <= self.tau_ns + self.tau_ns // 2:
+            return measured, 0.0
+        base0 = np.asarray(measured.base_pose, float)
+        q0 = np.asarray(measured.q, float)
+        base1 = integrate_base_pose(base0, u, dt)
+        q1 = q0 + dt * qdot
+        p0, R0 = self.robot.fk_world_ee(base0, q0)
+        p1, R1 = self.robot.fk_world_ee(base1, q1)
+        R = (R1 @ R0.T) @ np.asarray(measured.R_world_ee, float)
+        return MeasuredState(base_pose=base1, q=q1, p_world_ee=np.asarray(measured.p_world_ee, float) + (p1 - p0),
+                             R_world_ee=R), dt
 
     def assess(self, step: PlannerStep) -> PlannerStep:
         """The errors of Section 4 at the measured state, |p - p_r| and E^theta of eq. (16), and
@@ -348,6 +394,9 @@ class PlannerCore:
         must not reach the motors stamped as new. ``now_ns`` None (lockstep, no clock yet): sent.
         """
         if now_ns is None or now_ns - step.state_stamp_ns <= self.max_age_ns:
+            self._released = (step.state_stamp_ns, np.asarray(step.u, float), np.asarray(step.qdot, float))
+            if now_ns is not None:
+                self._latencies_ns.append(max(0, now_ns - step.state_stamp_ns))
             return None
         age_ns = now_ns - step.state_stamp_ns
         return self._skip(Skipped(step.state_stamp_ns, "stale_after_solve",

@@ -62,7 +62,8 @@ class PlannerNode(Node):
         t0 = time.perf_counter()
         self.core = PlannerCore(p, first_goal=goal_from_params(p, self.ctx.scenario),
                                 refuse_future=self.ctx.timing == "realtime",
-                                wall_clock_budgets=self.ctx.timing == "realtime")
+                                wall_clock_budgets=self.ctx.timing == "realtime",
+                                latency_compensation=p.latency_compensation and self.ctx.timing == "realtime")
         self.log(f"{self.name}: solver ({p.nmpc.backend}, N={p.nmpc.horizon}, tau={p.tau_s} s) built in "
                  f"{self.core.build_time_s:.2f} s (setup {time.perf_counter() - t0:.2f} s); {self.ctx.timing}; "
                  f"goal {self.core.goal.describe()}")
@@ -119,8 +120,8 @@ class PlannerNode(Node):
             self._emit_converged(self.core.assess(step))  # the measured state did converge: the launcher must hear it
             return
         stamp_ns = max(step.state_stamp_ns, now if now is not None else step.state_stamp_ns)
-        self.out_cmd.put(messages.command_msg(step, stamp_ns))
-        t_put_ns = time.time_ns()
+        sent = self.out_cmd.put(messages.command_msg(step, stamp_ns), hand_off=True)  # out before the stats and the path
+        t_put_ns = sent.source_timestamp_ns
         # what follows is off the command's path
         self._wire_in_us.append((rx.receive_ns - rx.source_timestamp_ns) * 1e-3)
         self._handling_us.append((t_put_ns - rx.receive_ns) * 1e-3 - step.solve_time_s * 1e6)
@@ -171,7 +172,8 @@ class PlannerNode(Node):
             "max_solve_time_ms": f"{max(self._solve_times_s) * 1e3:.2f}",
             "time_budget_ms": f"{self.core.time_budget_s * 1e3:.1f}",
             "position_error_m": f"{step.position_error_m:.4g}", "orientation_error": f"{step.orientation_error:.4g}",
-            "converged": str(step.converged), **{k: str(v) for k, v in self.core.counters().items()},
+            "converged": str(step.converged), "latency_compensation_ms": f"{step.latency_compensation_s * 1e3:.1f}",
+            **{k: str(v) for k, v in self.core.counters().items()},
             **_percentiles("solve_time_us", (t * 1e6 for t in self._solve_times_s)),
             **_percentiles("state_wire_in_us", self._wire_in_us),
             **_percentiles("state_to_command_minus_solve_us", self._handling_us)}

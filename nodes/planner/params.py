@@ -73,9 +73,16 @@ class PlannerParams:
     max_state_age_s: float | None = None   # older state snapshots are not acted on; None -> 2 tau_s
     convergence: ConvergenceParams = field(default_factory=ConvergenceParams)
     reference_checks: ReferenceChecks = field(default_factory=ReferenceChecks)
+    latency_compensation: bool = True      # realtime: solve from the state predicted for when the command
+                                           # takes over (the last command held over the measured latency); see README
+    latency_extra_s: float = 0.002         # latency the planner cannot see, added to its measured
+                                           # state-to-release time: the command's way to the plant and the
+                                           # wait for the plant's next physics step (half of 1/240 s)
 
     def __post_init__(self) -> None:
         check_variant(self.variant)
+        if not (math.isfinite(self.latency_extra_s) and 0.0 <= self.latency_extra_s < self.nmpc.tau_s):
+            raise ConfigError(f"planner param 'latency_extra_s': expected >= 0 s and < tau_s, got {self.latency_extra_s!r}")
         if self.max_state_age_s is not None and not (math.isfinite(self.max_state_age_s) and self.max_state_age_s > 0):
             raise ConfigError(f"planner param 'max_state_age_s': expected > 0 s or null, got {self.max_state_age_s!r}")
         if self.goal is not None:
