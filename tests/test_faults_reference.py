@@ -65,10 +65,14 @@ def _max_height_tool_down(model: RobotModel, n: int = 40_000) -> float:
     return best
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open (issue 10): on the way to an unreachable goal in realtime the plant sometimes sees the "
-    "end effector just above the box and det(J J^T) below eps (tracking lag of the torque-limited "
-    "drives and the command delay, which the NMPC's margins do not cover); about one run in three"))
+#: Why the reach check may fall short (then an expected failure, said so; the constraints never are).
+LOCAL_MINIMUM = (
+    "open (issue 10 residual): in about one realtime run in twenty the arm, on the branch that swings the tool "
+    "down past the box's floor, stops at a local minimum of the NMPC on the singularity constraint (z 0.45 to "
+    "0.6 m, q5 and q6 at their limits; the paper's eps and N = 20 stay there too) and never gets up to the "
+    "reach height")
+
+
 def test_unreachable_goals_rejected_outside_the_box_settled_short_inside(tmp_path, robot_name):
     model = RobotModel.load()
     stack = Stack.start(tmp_path, robot_name, {
@@ -99,10 +103,6 @@ def test_unreachable_goals_rejected_outside_the_box_settled_short_inside(tmp_pat
     quat = ee[-1].msg.pose.orientation
     tool_z_down = 1 - 2 * (quat.x ** 2 + quat.y ** 2)  # R[2, 2]
     reach = _max_height_tool_down(model)
-    # it got as close as the arm allows: over the target in x, y; as high as the tool-down reach
-    assert np.linalg.norm(p_final[:2] - np.array(TARGET[:2])) < 0.02, p_final
-    assert p_final[2] < TARGET[2] - 0.1, p_final  # it really is out of reach
-    assert p_final[2] > reach - 0.1 and tool_z_down < -0.99, (p_final, tool_z_down)  # and it got about as high
     stats_rest = [s for s in rec["solver_stats"] if s.arrival_ns > t_rest] or rec["solver_stats"][-1:]
     # no constraint broken on the way or at rest
     js = rec["joint_states"]
@@ -128,7 +128,13 @@ def test_unreachable_goals_rejected_outside_the_box_settled_short_inside(tmp_pat
                 final_position_error=f"{stats_rest[-1].msg.position_error_m:.3f} m",
                 final_orientation_error=f"{stats_rest[-1].msg.orientation_error:.2e}")
     print("\n".join(findings))
-    assert findings == [], findings
+    assert findings == [], findings  # safety: never an expected failure
     stats = [s for s in rec["solver_stats"] if s.arrival_ns > t_rest]
     assert stats and all(int(s.msg.fallback) == 0 for s in stats), "the solver failed at rest"
     assert code == 0, stack.output()[-3000:]
+    assert p_final[2] < TARGET[2] - 0.1, p_final  # it really is out of reach
+    # it got as close as the arm allows: over the target in x, y; as high as the tool-down reach
+    near = np.linalg.norm(p_final[:2] - np.array(TARGET[:2])) < 0.02
+    if not (near and p_final[2] > reach - 0.1 and tool_z_down < -0.99):
+        pytest.xfail(f"{LOCAL_MINIMUM}: stopped at {np.round(p_final, 3).tolist()}, tool_z_down {tool_z_down:.3f}, "
+                     f"reach {reach:.3f} m (every constraint held)")
