@@ -9,7 +9,11 @@
    side waits on its Inbox. Median, p90, p99 and max over ``--messages`` pings.
 3. The same round trip against a **raw zenoh echo** (a process with one blocking
    ``recv()`` and one ``put``, no node runtime), to show what the runtime adds.
-4. **Throughput**: Commands put back to back (congestion control ``block``) into an echo
+4. **Work after the put**: the raw echo again, now keeping the CPU (and the GIL) busy for
+   2 ms of Python right after each ``put``, without and with the runtime's hand-off (a
+   ``wire.HAND_OFF_S`` sleep right after the put), pings 20 ms apart: how long a node's work
+   after a put holds its sample back, and what ``Outbox.put(..., hand_off=True)`` buys.
+5. **Throughput**: Commands put back to back (congestion control ``block``) into an echo
    node that counts them; messages per second received, lossless. Twice: with the echo's
    subscription waking its loop on each arrival (the default, best latency), and with
    ``wake=False`` (the loop pulls a batch every ``poll_s``: what a logger wants).
@@ -27,6 +31,8 @@ import timeit
 import numpy as np
 
 __all__ = ["add_arguments", "run", "bench_codec", "bench_round_trip", "bench_throughput"]
+
+WORK_AFTER_PUT_S = 0.002  # the Python work the raw echo does after its put in measurement 4
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,7 +83,7 @@ def _stats_us(samples_ns: list[int]) -> dict[str, float]:
             "max_us": xs[-1], "mean_us": statistics.fmean(xs)}
 
 
-def _ping_pong(session, n: int, warmup: int) -> list[int]:
+def _ping_pong(session, n: int, warmup: int, gap_s: float = 0.0) -> list[int]:
     from mmpc.msgs import codec
 
     session.subscribe("bench/pong")
@@ -93,11 +99,15 @@ def _ping_pong(session, n: int, warmup: int) -> list[int]:
         if i >= warmup:
             rtts.append(t1 - t0)
         del rx
+        if gap_s:
+            time.sleep(gap_s)
     return rtts
 
 
-def bench_round_trip(n: int, warmup: int, raw: bool = False) -> dict[str, float]:
-    """Round trip through the router to an echo process (node runtime, or raw zenoh if ``raw``)."""
+def bench_round_trip(n: int, warmup: int, raw: bool = False, busy_s: float = 0.0, hand_off: bool = False,
+                     gap_s: float = 0.0) -> dict[str, float]:
+    """Round trip through the router to an echo process (node runtime, or raw zenoh if ``raw``,
+    then with ``busy_s`` of work after its put, with or without the hand-off)."""
     import subprocess
 
     from mmpc.runtime.testing import RouterProcess, TestSession, start_node_process
@@ -107,11 +117,12 @@ def bench_round_trip(n: int, warmup: int, raw: bool = False) -> dict[str, float]
         with TestSession(router.endpoint, "bench") as session:
             if raw:
                 proc = subprocess.Popen([sys.executable, "-m", "mmpc.tools.bench_transport", "--raw-echo",
-                                         router.endpoint, "bench"], stdout=subprocess.PIPE, text=True)
+                                         router.endpoint, "bench", str(busy_s), str(int(hand_off))],
+                                        stdout=subprocess.PIPE, text=True)
                 assert proc.stdout.readline().strip() == "ready"
                 time.sleep(0.3)
                 try:
-                    return _stats_us(_ping_pong(session, n, warmup))
+                    return _stats_us(_ping_pong(session, n, warmup, gap_s))
                 finally:
                     proc.terminate()
                     proc.wait(10)
@@ -159,8 +170,10 @@ def bench_throughput(n: int, wake: bool = True) -> dict[str, float]:
         router.stop()
 
 
-def raw_echo(endpoint: str, robot: str) -> None:
-    """A process that answers each bench/ping on bench/pong with plain zenoh (no node runtime)."""
+def raw_echo(endpoint: str, robot: str, busy_s: float = 0.0, hand_off: bool = False) -> None:
+    """A process that answers each bench/ping on bench/pong with plain zenoh (no node runtime);
+    then, if ``busy_s``, spins that long in Python (after a hand-off sleep if ``hand_off``)."""
+    from mmpc.runtime.wire import HAND_OFF_S
     import zenoh
 
     from mmpc.msgs.topics import key
@@ -179,6 +192,11 @@ def raw_echo(endpoint: str, robot: str) -> None:
         while True:
             s = sub.recv()
             pub.put(s.payload, attachment=s.attachment)
+            if hand_off:
+                time.sleep(HAND_OFF_S)
+            end = time.perf_counter() + busy_s
+            while time.perf_counter() < end:
+                pass
     except SystemExit:
         pass
     finally:
@@ -190,6 +208,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.codec_only:
         results["round_trip_node"] = bench_round_trip(args.messages, args.warmup)
         results["round_trip_raw_zenoh"] = bench_round_trip(args.messages, args.warmup, raw=True)
+        n_work = max(50, args.messages // 5)
+        for name, hand_off in (("round_trip_raw_work", False), ("round_trip_raw_work_hand_off", True)):
+            results[name] = bench_round_trip(n_work, args.warmup // 5, raw=True, busy_s=WORK_AFTER_PUT_S,
+                                             hand_off=hand_off, gap_s=0.02)
         results["throughput_wake"] = bench_throughput(args.throughput_messages, wake=True)
         results["throughput_batch"] = bench_throughput(args.throughput_messages, wake=False)
     if args.json:
@@ -200,7 +222,9 @@ def run(args: argparse.Namespace) -> int:
     for t, r in results["codec"].items():
         print(f"  {t:<44} {r['bytes']:>6} {r['encode_us']:>8.1f} {r['decode_us']:>8.1f} {r['check_us']:>8.1f}")
     if not args.codec_only:
-        for name, label in (("round_trip_node", "echo node (mmpc runtime)"), ("round_trip_raw_zenoh", "raw zenoh echo")):
+        for name, label in (("round_trip_node", "echo node (mmpc runtime)"), ("round_trip_raw_zenoh", "raw zenoh echo"),
+                            ("round_trip_raw_work", f"raw zenoh echo, {WORK_AFTER_PUT_S * 1e3:g} ms of work after its put"),
+                            ("round_trip_raw_work_hand_off", "the same with the hand-off")):
             r = results[name]
             print(f"round trip, Command, this process <-> router <-> {label}, {r['n']} pings: "
                   f"median {r['median_us']:.0f} us, p90 {r['p90_us']:.0f} us, p99 {r['p99_us']:.0f} us, "
@@ -214,8 +238,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 4 and sys.argv[1] == "--raw-echo":
-        raw_echo(sys.argv[2], sys.argv[3])
+    if len(sys.argv) == 6 and sys.argv[1] == "--raw-echo":
+        raw_echo(sys.argv[2], sys.argv[3], float(sys.argv[4]), sys.argv[5] == "1")
         sys.exit(0)
     p = argparse.ArgumentParser(prog="mmpc bench --transport")
     add_arguments(p)

@@ -33,12 +33,15 @@ _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionC
 Overflow = Literal["drop_oldest", "block"]
 
 #: How long ``Outbox.put(..., hand_off=True)`` sleeps after the put, s: it lets this process's
-#: zenoh I/O threads send the sample before the caller goes on with its own work. A Python
-#: thread that keeps the CPU and the GIL right after ``put()`` delays the sample's departure
-#: by about as long as it keeps them (measured with raw zenoh through a router, 2 ms of work
-#: after the put: one-way 1.39 ms median instead of 0.46 ms; with this 0.1 ms sleep: 0.49 ms).
-#: For the control path (the plant's joint states, the estimator's snapshot, the command).
-HAND_OFF_S = 1e-4
+#: zenoh I/O threads send the sample before the caller goes on with its own work. A node that
+#: keeps the CPU right after ``put()`` holds its sample back about as long (the I/O thread it
+#: woke waits for that CPU; a shorter GIL switch interval or ``sched_yield`` do not help).
+#: ``mmpc bench --transport``, raw zenoh echo through the router with 2 ms of Python work
+#: after its put, pings 20 ms apart: round trip 3.1-3.7 ms median without a hand-off, 1.0-1.45 ms
+#: with a 0.5 ms sleep (p90 1.1-3.4 ms: some runs still lose the race), 1.2-1.3 ms with no work
+#: at all; 0.1 ms and 0.3 ms sleeps gave 1.24-1.35 ms medians with p90 always above 3 ms.
+#: For the control path: the plant's joint states, the estimator's snapshot, the command.
+HAND_OFF_S = 5e-4
 
 
 def as_topic(t: str | Topic) -> Topic:
