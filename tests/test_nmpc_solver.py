@@ -81,6 +81,26 @@ def test_both_backends_solve_the_same_nlp(converging, test_states):
         np.testing.assert_allclose(a.command, b.command, atol=1e-5, err_msg=name)
 
 
+def test_ipopt_without_the_singularity_curvature_reaches_the_same_optimum(robot, converging, test_states):
+    """``ipopt_hessian="no_singularity_curvature"`` changes IPOPT's steps, not the NLP: on the
+    same states it reaches the exact Hessian's optimum (costs within 1e-6 relative)."""
+    exact, _ = converging
+    partial = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_hessian="no_singularity_curvature", ipopt_tol=1e-12,
+                                     max_iter=500, time_budget_s=None))
+    assert len(partial.ocp.singularity_rows) == partial.config.horizon * partial.config.singularity_substeps
+    for name, m, s in test_states:
+        exact.reset()
+        partial.reset()
+        a = exact.solve(m, (s.p_ref, s.R_ref))
+        b = partial.solve(m, (s.p_ref, s.R_ref))
+        assert b.status == Status.SOLVED and b.converged, (name, b.status_text)
+        rel = abs(a.cost - b.cost) / abs(a.cost)
+        print(f"\n{name}: exact J = {a.cost:.10g} ({a.iterations} it), without (15e) curvature "
+              f"J = {b.cost:.10g} ({b.iterations} it), rel {rel:.1e}")
+        assert rel < 1e-6, name
+        np.testing.assert_allclose(a.command, b.command, atol=1e-5, err_msg=name)
+
+
 def test_commands_always_in_U(robot, fast, scenarios):
     rng = np.random.default_rng(7)
     for i in range(1, 9):

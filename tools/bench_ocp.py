@@ -34,13 +34,18 @@ def _ints(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
+#: Solver set-ups the benchmark knows besides the backends themselves: name -> NmpcConfig changes.
+VARIANTS = {"ipopt-nsc": {"backend": "ipopt", "ipopt_hessian": "no_singularity_curvature"}}
+
+
 def _names(text: str) -> list[str]:
     from mmpc.nmpc.config import BACKENDS
 
     names = [t.strip() for t in text.split(",") if t.strip()]
-    bad = [n for n in names if n not in BACKENDS]
+    known = (*BACKENDS, *VARIANTS)
+    bad = [n for n in names if n not in known]
     if bad or not names:
-        raise argparse.ArgumentTypeError(f"expected backends from {', '.join(BACKENDS)}, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected backends from {', '.join(known)}, got {text!r}")
     return names
 
 
@@ -48,7 +53,8 @@ def add_arguments(parser) -> None:
     """The OCP benchmark's options, on a parser or an argument group (the dispatcher passes a group)."""
     g = parser
     g.add_argument("--scenarios", type=_ints, default=list(range(1, 9)), help="Table 1 scenarios (default 1-8)")
-    g.add_argument("--backends", type=_names, default=["rti", "ipopt"], help="backends (default rti,ipopt)")
+    g.add_argument("--backends", type=_names, default=["rti", "ipopt"],
+                   help="backends (default rti,ipopt; also ipopt-nsc: IPOPT without the (15e) rows' curvature)")
     g.add_argument("--variant", default="paper", help="robot variant (default paper)")
     g.add_argument("--t-max", type=float, default=180.0, dest="t_max_s", help="simulated time limit per scenario, s")
     g.add_argument("--hold", type=float, default=5.0, dest="hold_s", help="time inside the thresholds that ends a run, s")
@@ -93,7 +99,7 @@ def _load() -> str:
 def _build(robot, backend: str, **changes):
     from mmpc.nmpc import Nmpc, NmpcConfig
 
-    cfg = NmpcConfig(backend=backend, **changes)
+    cfg = NmpcConfig(**{"backend": backend, **VARIANTS.get(backend, {}), **changes})
     nmpc = Nmpc(robot, cfg)
     info = nmpc.compile_info
     return nmpc, {"build_s": nmpc.build_time_s, "compiled": info.library is not None, "cached": info.cached,

@@ -184,6 +184,8 @@ class IpoptBackend:
             "ipopt": {"print_level": 0, "sb": "yes", "tol": config.ipopt_tol, "max_iter": config.max_iter,
                       "linear_solver": "mumps", "hessian_approximation": "exact", "bound_relax_factor": 0.0},
         }
+        if config.ipopt_hessian == "no_singularity_curvature":
+            opts["hess_lag"] = _hessian_without(nlp, ocp.singularity_rows)
         self._opts = opts
         self._solver = ca.nlpsol("nmpc_ipopt", "ipopt", {k: nlp[k] for k in ("x", "p", "f", "g")}, opts)
         self._solver_budget: dict[float, ca.Function] = {}
@@ -224,6 +226,18 @@ class IpoptBackend:
             status, converged = Status.NON_FINITE, False
         return SolveOutcome(w, r["lam_g"].full().ravel(), r["lam_x"].full().ravel(), status, text,
                             int(stats.get("iter_count", 0)), float(r["f"]), converged)
+
+
+def _hessian_without(nlp: dict, rows: np.ndarray) -> ca.Function:
+    """IPOPT's Hessian of the Lagrangian (upper triangle) with the second derivatives of the
+    constraint rows ``rows`` left out: the NLP and its optimum are unchanged, only IPOPT's
+    Newton steps see less curvature."""
+    x, p, f, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
+    keep = np.ones(g.shape[0])
+    keep[np.asarray(rows, int)] = 0.0
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
+    H = ca.triu(ca.hessian(lam_f * f + ca.dot(lam_g * ca.DM(keep), g), x)[0])
+    return ca.Function("nmpc_hess_l", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
 
 def make_backend(ocp: NmpcOcp, config: NmpcConfig):

@@ -73,6 +73,10 @@ class NmpcConfig:
                                      one that overruns time_budget_s)
       qp_max_iter, qp_tol            HPIPM's iteration limit and complementarity tolerance ("rti")
       max_iter, ipopt_tol            IPOPT's iteration limit and tolerance
+      ipopt_hessian                  "exact" (the paper's IPOPT) or "no_singularity_curvature": the
+                                     exact Hessian of the Lagrangian without the (15e) rows' second
+                                     derivatives, the costliest part of it (same NLP, same optimum;
+                                     about half the solve time with four rows a stage: README)
       time_budget_s                  a solve taking longer fails (-> fallback); None: no budget
       half_turn_seed, half_turn_threshold_rad
                                      at a cold start whose orientation error is within the
@@ -105,11 +109,12 @@ class NmpcConfig:
     backend: Backend = "rti"
     rti_iterations: int = 10
     rti_step_tol: float = 1e-2
-    rti_iteration_budget_s: float | None = 0.010
+    rti_iteration_budget_s: float | None = 0.013  # 10 iterations with four (15e) rows a stage: README
     qp_max_iter: int = 50
     qp_tol: float = 1e-10
     max_iter: int = 200
     ipopt_tol: float = 1e-8
+    ipopt_hessian: Literal["exact", "no_singularity_curvature"] = "exact"
     time_budget_s: float | None = 0.15
     half_turn_seed: bool = True
     half_turn_threshold_rad: float = 0.35
@@ -141,6 +146,8 @@ class NmpcConfig:
             raise bad("singularity_margin_factor", "a finite number >= 1")
         if not 0.0 < self.half_turn_threshold_rad < math.pi:
             raise bad("half_turn_threshold_rad", "a number in (0, pi)")
+        if self.ipopt_hessian not in ("exact", "no_singularity_curvature"):
+            raise bad("ipopt_hessian", "'exact' or 'no_singularity_curvature'")
         if self.backend not in BACKENDS:
             raise bad("backend", f"one of {', '.join(BACKENDS)}")
         for name, n in (("Q_p", 3), ("S_p", 3), ("Q_theta", 9), ("S_theta", 9), ("R", 10)):

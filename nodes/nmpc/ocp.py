@@ -177,11 +177,15 @@ class NmpcOcp:
         M = self.config.singularity_substeps
         for k in range(N):
             for j in range(1, M):
-                stages.path(k, fns.singularity(X[k][12:19] + (j * tau / M) * U[k][3:10]), self.c_min, _INF)
+                stages.path(k, fns.singularity(X[k][12:19] + (j * tau / M) * U[k][3:10]), self.c_min, _INF,
+                            kind="singularity")
         # --- singularity (15e), corrected: det(J J^T) >= factor * eps on the predicted stages
         for k in range(1, N + 1):
-            stages.path(k, fns.singularity(X[k][12:19]), self.c_min, _INF)
-        return stages.emit()
+            stages.path(k, fns.singularity(X[k][12:19]), self.c_min, _INF, kind="singularity")
+        g, lbg, ubg = stages.emit()
+        #: rows of g that are singularity constraints (15e), at the stages and between them
+        self.singularity_rows = np.flatnonzero(np.asarray(stages.kinds) == "singularity")
+        return g, lbg, ubg
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """lbw, ubw: (15d) joint speeds, (15c) joint limits Q and the ee box; x_0 is set per solve."""
@@ -214,24 +218,28 @@ class _StageRows:
         self.N = N
         self._defects: list = [None] * N
         self._paths: list[list] = [[] for _ in range(N + 1)]
+        self.kinds: list[str] = []  # per row of g, once emitted: "defect", "path" or a path's kind
 
     def defect(self, k: int, expr) -> None:
         self._defects[k] = expr
 
-    def path(self, k: int, expr, lb, ub) -> None:
+    def path(self, k: int, expr, lb, ub, kind: str = "path") -> None:
         n = expr.shape[0]
-        self._paths[k].append((expr, np.broadcast_to(np.asarray(lb, float), (n,)), np.broadcast_to(np.asarray(ub, float), (n,))))
+        self._paths[k].append((expr, np.broadcast_to(np.asarray(lb, float), (n,)), np.broadcast_to(np.asarray(ub, float), (n,)),
+                               kind))
 
     def emit(self):
-        rows, lbs, ubs = [], [], []
+        rows, lbs, ubs, self.kinds = [], [], [], []
         for k in range(self.N + 1):
             if k < self.N:
                 d = self._defects[k]
                 rows.append(d)
                 lbs.append(np.zeros(d.shape[0]))
                 ubs.append(np.zeros(d.shape[0]))
-            for expr, lb, ub in self._paths[k]:
+                self.kinds += ["defect"] * d.shape[0]
+            for expr, lb, ub, kind in self._paths[k]:
                 rows.append(expr)
                 lbs.append(lb)
                 ubs.append(ub)
+                self.kinds += [kind] * expr.shape[0]
         return ca.vertcat(*rows), np.concatenate(lbs), np.concatenate(ubs)
