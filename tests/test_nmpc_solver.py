@@ -63,42 +63,38 @@ def test_states(robot, scenarios, fast):
     return cases
 
 
+def _assert_same_optimum(first: Nmpc, second: Nmpc, test_states, names: tuple[str, str]) -> None:
+    """On each state both reach a converged solution with costs within 1e-6 relative and first
+    controls within 1e-5."""
+    for name, m, s in test_states:
+        first.reset()
+        second.reset()
+        a = first.solve(m, (s.p_ref, s.R_ref))
+        b = second.solve(m, (s.p_ref, s.R_ref))
+        for r in (a, b):
+            assert r.status == Status.SOLVED and r.converged, (name, r.status_text)
+        rel = abs(a.cost - b.cost) / abs(a.cost)
+        print(f"\n{name}: {names[0]} J = {a.cost:.10g} ({a.iterations} it), {names[1]} J = {b.cost:.10g} "
+              f"({b.iterations} it), rel {rel:.1e}")
+        assert rel < 1e-6, name
+        np.testing.assert_allclose(a.command, b.command, atol=1e-5, err_msg=name)
+
+
 def test_both_backends_solve_the_same_nlp(converging, test_states):
     """On the same state, IPOPT (exact Hessian) and the Gauss-Newton SQP iterated to convergence
     reach the same optimum: costs within 1e-6 relative, first controls within 1e-5."""
     ipopt, sqp = converging
-    for name, m, s in test_states:
-        ipopt.reset()
-        sqp.reset()
-        a = ipopt.solve(m, (s.p_ref, s.R_ref))
-        b = sqp.solve(m, (s.p_ref, s.R_ref))
-        assert a.status == Status.SOLVED and a.converged, (name, a.status_text)
-        assert b.status == Status.SOLVED and b.converged, (name, b.status_text)
-        rel = abs(a.cost - b.cost) / abs(a.cost)
-        print(f"\n{name}: ipopt J = {a.cost:.10g} ({a.iterations} it), sqp J = {b.cost:.10g} ({b.iterations} it), "
-              f"rel {rel:.1e}")
-        assert rel < 1e-6, name
-        np.testing.assert_allclose(a.command, b.command, atol=1e-5, err_msg=name)
+    _assert_same_optimum(ipopt, sqp, test_states, ("ipopt", "sqp"))
 
 
 def test_ipopt_without_the_singularity_curvature_reaches_the_same_optimum(robot, converging, test_states):
     """``ipopt_hessian="no_singularity_curvature"`` changes IPOPT's steps, not the NLP: on the
-    same states it reaches the exact Hessian's optimum (costs within 1e-6 relative)."""
+    same states it reaches the exact Hessian's optimum."""
     exact, _ = converging
     partial = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_hessian="no_singularity_curvature", ipopt_tol=1e-12,
                                      max_iter=500, time_budget_s=None))
     assert len(partial.ocp.singularity_rows) == partial.config.horizon * partial.config.singularity_substeps
-    for name, m, s in test_states:
-        exact.reset()
-        partial.reset()
-        a = exact.solve(m, (s.p_ref, s.R_ref))
-        b = partial.solve(m, (s.p_ref, s.R_ref))
-        assert b.status == Status.SOLVED and b.converged, (name, b.status_text)
-        rel = abs(a.cost - b.cost) / abs(a.cost)
-        print(f"\n{name}: exact J = {a.cost:.10g} ({a.iterations} it), without (15e) curvature "
-              f"J = {b.cost:.10g} ({b.iterations} it), rel {rel:.1e}")
-        assert rel < 1e-6, name
-        np.testing.assert_allclose(a.command, b.command, atol=1e-5, err_msg=name)
+    _assert_same_optimum(exact, partial, test_states, ("exact", "without (15e) curvature"))
 
 
 def test_commands_always_in_U(robot, fast, scenarios):
