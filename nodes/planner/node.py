@@ -75,6 +75,7 @@ class PlannerNode(Node):
         self.state_in = self.subscribe("robot_state", depth=64, on_message=self.on_state)
         self.every(p.tau_s, self.on_tick)
         self._last_state_stamp_ns: int | None = None   # newest snapshot received
+        self._first_state_stamp_ns: int | None = None  # the first one (the origin of `converged t=`)
         self._last_command_state_ns: int | None = None  # state stamp of the last command sent
         self._solve_times_s: collections.deque[float] = collections.deque(maxlen=_LATENCY_WINDOW)
         # per period, us: state publication -> taken by this loop (wire + wait); taken -> cmd put, minus the solve
@@ -104,6 +105,8 @@ class PlannerNode(Node):
         rx = self.state_in.latest() or rx  # act on the newest snapshot waiting
         snapshot = messages.snapshot_from_msg(rx.msg)
         self._last_state_stamp_ns = snapshot.stamp_ns
+        if self._first_state_stamp_ns is None:
+            self._first_state_stamp_ns = snapshot.stamp_ns
         out = self.core.command(snapshot, self.now_ns())  # assessed after the put
         if isinstance(out, Skipped):
             if out.kind != "not_due":
@@ -135,7 +138,9 @@ class PlannerNode(Node):
 
     def _emit_converged(self, step: PlannerStep) -> None:
         if step.newly_converged:
-            detail = (f"t={step.state_stamp_ns * 1e-9:.3f}s position_error_m={step.position_error_m:.3g} "
+            # t: since the first state received (lockstep: simulated time; realtime: not the epoch)
+            t_s = (step.state_stamp_ns - (self._first_state_stamp_ns or 0)) * 1e-9
+            detail = (f"t={t_s:.3f}s position_error_m={step.position_error_m:.3g} "
                       f"orientation_error={step.orientation_error:.3g} goal={step.goal_version}")
             self.emit_event("converged", detail)
             self.log(f"{self.name}: converged ({detail})")
