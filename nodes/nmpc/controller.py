@@ -23,8 +23,6 @@ Failure handling (``result.fallback``):
 """
 from __future__ import annotations
 
-import dataclasses
-
 import time
 from dataclasses import dataclass
 from typing import Literal
@@ -327,14 +325,14 @@ class Nmpc:
     def _result(self, t0, u_cmd, fallback, status, text, iterations, cost, X, U, measured, p_ref, R_ref, *,
                 clipped=False, violation=0.0, cold=False, seeded=False, converged=False) -> NmpcResult:
         p_meas, R_meas = np.asarray(measured.p_world_ee, float), measured_R(measured)
-        result = NmpcResult(
+        return NmpcResult(  # the times last (keywords are evaluated in order): the whole solve() call
             u=u_cmd[0:3].copy(), qdot=u_cmd[3:10].copy(), fallback=fallback, status=int(status), status_text=text,
-            iterations=int(iterations), solve_time_s=0.0, solve_cpu_time_s=0.0, cost=float(cost),
+            iterations=int(iterations), cost=float(cost),
             backend=self.backend.name, position_error_m=float(np.linalg.norm(p_meas - p_ref)),
             orientation_error=orientation_error_metric(R_meas, R_ref), predicted_p_world_ee=X[:, 0:3].copy(),
             predicted_theta=X[:, 3:12].copy(), planned_controls=np.vstack([u_cmd, U[1:]]), clipped=clipped, u_violation=float(violation), cold_start=cold,
-            half_turn_seed=seeded, converged=converged)
-        return _timed(result, t0)
+            half_turn_seed=seeded, converged=converged,
+            solve_time_s=time.perf_counter() - t0[0], solve_cpu_time_s=time.process_time() - t0[1])
 
     def _zero_result(self, t0, status, text, measured, reference, iterations: int = 0, cold: bool = False,
                      seeded: bool = False) -> NmpcResult:
@@ -347,20 +345,14 @@ class Nmpc:
             e_r = orientation_error_metric(R_meas, R_ref) if p_ref is not None else float("nan")
         except Exception:  # noqa: BLE001 - bad input: report what we can
             p_meas, R_meas, e_p, e_r = np.full(3, np.nan), np.eye(3), float("nan"), float("nan")
-        result = NmpcResult(
+        return NmpcResult(  # the times last (keywords are evaluated in order): the whole solve() call
             u=np.zeros(3), qdot=np.zeros(7), fallback="zero", status=int(status), status_text=text,
-            iterations=int(iterations), solve_time_s=0.0, solve_cpu_time_s=0.0, cost=float("nan"),
+            iterations=int(iterations), cost=float("nan"),
             backend=self.backend.name, position_error_m=e_p, orientation_error=e_r,
             predicted_p_world_ee=np.tile(p_meas, (N + 1, 1)),
             predicted_theta=np.tile(R_meas.reshape(9, order="F"), (N + 1, 1)), planned_controls=np.zeros((N, 10)),
-            cold_start=cold, half_turn_seed=seeded)
-        return _timed(result, t0)
-
-
-def _timed(result: NmpcResult, t0: tuple[float, float]) -> NmpcResult:
-    """``result`` with the wall and CPU time since ``t0``: the whole ``solve()`` call, its result built."""
-    return dataclasses.replace(result, solve_time_s=time.perf_counter() - t0[0],
-                               solve_cpu_time_s=time.process_time() - t0[1])
+            cold_start=cold, half_turn_seed=seeded,
+            solve_time_s=time.perf_counter() - t0[0], solve_cpu_time_s=time.process_time() - t0[1])
 
 
 # ---------------------------------------------------------------------- input helpers

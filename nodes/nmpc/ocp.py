@@ -89,11 +89,13 @@ class NmpcOcp:
         self.c_min = float(np.log(eps)) if config.singularity_form == "log_det" else eps
         self.sx = self._stage_functions_sx()
         self.lbw, self.ubw = self._variable_bounds()
-        n_sub = config.singularity_substeps - 1
-        self.ng_stage = [4 + n_sub] + [5 + n_sub] * (N - 1) + [1]   # path constraints per stage (for hpipm)
+        # the layout of g, as constraints() emits it (a symbolic pass, no solver built)
+        _, _, _, layout = self._emit_constraints(ca.SX.sym("w", self.nw), self.sx)
+        self.ng_stage = layout.ng_stage                    # path constraints per stage (for hpipm)
+        self.singularity_rows = layout.rows("singularity")  # (15e), at the stages and between them
         # rows of g of the singularity constraint between x_0 and x_1: their lower bound is set per
         # solve (the controller: not below the measured state's value, if that is under c_min)
-        self.first_substep_rows = np.arange(NX + 4, NX + 4 + n_sub)
+        self.first_substep_rows = layout.rows("singularity", stage=0)
 
     # ------------------------------------------------------------------ layout
     def x_slice(self, k: int) -> slice:
@@ -163,6 +165,10 @@ class NmpcOcp:
 
     def constraints(self, w, fns: StageFunctions) -> tuple[object, np.ndarray, np.ndarray]:
         """g(w) with its bounds, in stage order [defect_0, path_0, defect_1, path_1, ..., path_N]."""
+        g, lbg, ubg, _ = self._emit_constraints(w, fns)
+        return g, lbg, ubg
+
+    def _emit_constraints(self, w, fns: StageFunctions):
         N, tau = self.N, self.config.tau_s
         stages = _StageRows(N)
         X = [w[self.x_slice(k)] for k in range(N + 1)]
@@ -182,10 +188,7 @@ class NmpcOcp:
         # --- singularity (15e), corrected: det(J J^T) >= factor * eps on the predicted stages
         for k in range(1, N + 1):
             stages.path(k, fns.singularity(X[k][12:19]), self.c_min, _INF, kind="singularity")
-        g, lbg, ubg = stages.emit()
-        #: rows of g that are singularity constraints (15e), at the stages and between them
-        self.singularity_rows = np.flatnonzero(np.asarray(stages.kinds) == "singularity")
-        return g, lbg, ubg
+        return stages.emit()
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """lbw, ubw: (15d) joint speeds, (15c) joint limits Q and the ee box; x_0 is set per solve."""
@@ -218,7 +221,6 @@ class _StageRows:
         self.N = N
         self._defects: list = [None] * N
         self._paths: list[list] = [[] for _ in range(N + 1)]
-        self.kinds: list[str] = []  # per row of g, once emitted: "defect", "path" or a path's kind
 
     def defect(self, k: int, expr) -> None:
         self._defects[k] = expr
@@ -229,17 +231,38 @@ class _StageRows:
                                kind))
 
     def emit(self):
-        rows, lbs, ubs, self.kinds = [], [], [], []
+        """(g, lbg, ubg, layout)."""
+        rows, lbs, ubs, kinds, stages = [], [], [], [], []
         for k in range(self.N + 1):
             if k < self.N:
                 d = self._defects[k]
                 rows.append(d)
                 lbs.append(np.zeros(d.shape[0]))
                 ubs.append(np.zeros(d.shape[0]))
-                self.kinds += ["defect"] * d.shape[0]
+                kinds += ["defect"] * d.shape[0]
+                stages += [k] * d.shape[0]
             for expr, lb, ub, kind in self._paths[k]:
                 rows.append(expr)
                 lbs.append(lb)
                 ubs.append(ub)
-                self.kinds += [kind] * expr.shape[0]
-        return ca.vertcat(*rows), np.concatenate(lbs), np.concatenate(ubs)
+                kinds += [kind] * expr.shape[0]
+                stages += [k] * expr.shape[0]
+        return ca.vertcat(*rows), np.concatenate(lbs), np.concatenate(ubs), _Layout(np.array(kinds), np.array(stages))
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """What each row of g is: its kind ("defect", "path", "singularity") and its stage."""
+
+    kinds: np.ndarray
+    stages: np.ndarray
+
+    def rows(self, kind: str, stage: int | None = None) -> np.ndarray:
+        mask = self.kinds == kind
+        return np.flatnonzero(mask if stage is None else mask & (self.stages == stage))
+
+    @property
+    def ng_stage(self) -> list[int]:
+        """Path constraints (all but the defects) per stage 0..N."""
+        paths = self.kinds != "defect"
+        return [int(np.sum(paths & (self.stages == k))) for k in range(int(self.stages.max()) + 1)]

@@ -44,7 +44,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from mmpc.errors import ConfigError
-from mmpc.model.pose import (mat_from_vec9, orientation_error_metric, project_so3, rot_from_quat, rot_zyx, vec9,
+from mmpc.model.pose import (orientation_error_metric, project_so3, rot_from_quat, rot_zyx, vec9,
                              zyx_from_rot)
 from mmpc.model.robot import RobotModel, cached_robot
 from mmpc.model.scenarios import load_scenarios, parse_number
@@ -346,7 +346,7 @@ class PlannerCore:
         self._advance_instant(state.stamp_ns)
         measured, ahead_s = self.compensated(self._measured(state, R_meas), state.stamp_ns)
         result = self.controller.solve(measured, (self.goal.p_world_ee, self.goal.R_world_ee))
-        return dataclasses.replace(self._step_from(state, R_meas, result), latency_compensation_s=ahead_s)
+        return self._step_from(state, R_meas, result, ahead_s)
 
     def expected_latency_s(self) -> float:
         """Expected time from a state's stamp to its command taking over at the plant: the median
@@ -447,7 +447,7 @@ class PlannerCore:
         return MeasuredState(base_pose=np.asarray(state.base_pose, float), q=np.asarray(state.q, float),
                              p_world_ee=np.asarray(state.p_world_ee, float), R_world_ee=R_world_ee)
 
-    def _step_from(self, state: StateSnapshot, R_meas: np.ndarray, r: NmpcResult) -> PlannerStep:
+    def _step_from(self, state: StateSnapshot, R_meas: np.ndarray, r: NmpcResult, ahead_s: float) -> PlannerStep:
         self.steps += 1
         u = np.asarray(r.u, float).reshape(3)
         qdot = np.asarray(r.qdot, float).reshape(7)
@@ -467,7 +467,8 @@ class PlannerCore:
             position_error_m=math.nan, orientation_error=math.nan,
             deadline_miss=miss, deadline_misses=self.deadline_misses, converged=self.converged,
             newly_converged=False, goal_version=self.goal.version,
-            R_world_ee_measured=R_meas, result=r, guard=guard, p_world_ee_measured=state.p_world_ee)
+            R_world_ee_measured=R_meas, result=r, guard=guard, p_world_ee_measured=state.p_world_ee,
+            latency_compensation_s=ahead_s)
 
     def _outside_U(self, u: np.ndarray, qdot: np.ndarray) -> str:
         """Why (u, qdot) is not in U (wheel speeds |H u| <= omega_max, eq. 2; |qdot| <= qdot_max), or ''."""
