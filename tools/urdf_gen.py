@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mmpc.model.mecanum import WHEEL_ORDER, wheel_positions
-from mmpc.model.variants import VARIANTS, urdf_filename
+from mmpc.model.variants import VARIANTS, srdf_filename, urdf_filename
 from mmpc.paths import URDF_DIR
 
 PI = math.pi
@@ -81,6 +81,11 @@ class BaseSpec:
     half_wheelbase_m: float = 0.2225           # l
     half_track_m: float = 0.2045               # w
     top_plate_above_base_link_m: float = 0.38
+    # the chassis as the box it is (not published to the mm: the Summit-XLS's body, 0.72 m long
+    # and 0.50 m wide over the wheels, from 5 cm above the ground to the top plate)
+    chassis_length_m: float = 0.72
+    chassis_width_m: float = 0.50
+    chassis_ground_clearance_m: float = 0.05
     total_mass_kg: float = 125.0               # chassis + 4 wheels
     omega_max_rad_s: float = 0.6               # the paper's wheel speed limit
     wheel_effort_nm: float = 100.0             # not published: a generous motor torque
@@ -141,19 +146,53 @@ ALONG_Y = (PI / 2, 0.0, 0.0)   # turns a cylinder's z axis onto -y (a wheel, a h
 
 
 def arm_shapes(wam: WamSpec) -> dict[str, Shape]:
-    """Main shape of wam_base and wam_link1..7, in the URDF link frames described above."""
+    """Main shape of wam_base and wam_link1..7 in the URDF link frames described above: the
+    inertia comes from it, and it is the link's visual and collision geometry too.
+
+    Sizes are the real arm's, rounded (Barrett's drawings: upper arm and forearm tubes about
+    9 and 8 cm across, the wrist housings about 9 cm). Each shape is placed so that no two
+    bodies that are not neighbours in the chain overlap at q = 0 or at any stored start
+    (tests/test_model_collision.py): the shoulder yaw housing (link 1) ends 9 cm under J1, so
+    the upper arm (link 3, from 9 cm above J2 on) clears it over q2's whole range, and the
+    forearm ends 6 cm before the wrist centre, so the wrist housings turn clear of it.
+    """
     a4, d5, d7 = wam.dh[3].a_m, wam.dh[4].d_m, wam.dh[6].d_m
+    d3 = wam.dh[2].d_m
     return {
         "wam_base": Shape("box", (0.24, 0.22, 0.22), (0.0, 0.0, 0.11)),
-        "wam_link1": Shape("cylinder", (0.1, 0.2), (0.0, 0.0, -0.04)),      # shoulder yaw housing
+        "wam_link1": Shape("cylinder", (0.085, 0.11), (0.0, 0.0, -0.145)),   # shoulder yaw housing, under J1
         "wam_link2": Shape("cylinder", (0.08, 0.2)),                        # shoulder pitch, along J2
-        "wam_link3": Shape("cylinder", (0.045, 0.49), (0.0, 0.0, 0.305)),   # upper arm, up to J4 at d3
+        "wam_link3": Shape("cylinder", (0.045, d3 - 0.09), (0.0, 0.0, (d3 + 0.09) / 2)),  # upper arm, up to J4
         # elbow + forearm: the forearm lies along J5's axis (-y here), from the J5 origin (a4, 0, 0)
-        "wam_link4": Shape("cylinder", (0.04, 0.25), (a4, -0.125, 0.0), ALONG_Y),
-        "wam_link5": Shape("cylinder", (0.045, 0.08), (0.0, 0.0, d5 - 0.04)),  # wrist yaw housing
+        "wam_link4": Shape("cylinder", (0.04, 0.24), (a4, -0.12, 0.0), ALONG_Y),
+        "wam_link5": Shape("cylinder", (0.04, 0.06), (0.0, 0.0, d5 - 0.06)),   # wrist yaw housing
         "wam_link6": Shape("cylinder", (0.04, 0.1)),                        # wrist pitch, along J6
-        "wam_link7": Shape("cylinder", (0.045, 0.02), (0.0, 0.0, d7 - 0.01)),  # tool plate
+        "wam_link7": Shape("cylinder", (0.04, 0.015), (0.0, 0.0, d7 - 0.0075)),  # tool plate
     }
+
+
+def chassis_shape(base: BaseSpec) -> Shape:
+    """The Summit-XLS body in base_link: a box from its ground clearance up to the top plate."""
+    top = base.top_plate_above_base_link_m
+    bottom = base.chassis_ground_clearance_m - base.wheel_radius_m
+    return Shape("box", (base.chassis_length_m, base.chassis_width_m, round(top - bottom, 12)),
+                 (0.0, 0.0, round((top + bottom) / 2, 12)))
+
+
+#: Link pairs that are never checked for contact, besides neighbours in the chain (a joint
+#: between them), per variant, with the reason: written to urdf/<name>.srdf (MoveIt's format).
+#: ``paper``: J1 sits 2 mm above the top plate (0.509 m against 0.507 m above the ground), so
+#: the WAM base and the shoulder housings (links 1 and 2) are inside the chassis whatever one
+#: does: the paper's geometry sinks them into it. mmpc reads that as a recess in the top plate
+#: that holds exactly those bodies (they only turn about J1 and J2, in place); every other arm
+#: body meets the whole chassis box, the recess does not let the upper arm through.
+#: ``pedestal``: nothing: the WAM base stands on the plate (its lower 0.108 m inside the
+#: chassis box: the published mount, 0.272 m above base_link, is under the 0.38 m plate; it is
+#: fixed to base_link, a neighbour).
+DISABLED_PAIRS: dict[str, tuple[tuple[str, str, str], ...]] = {
+    "paper": (("base_link", "wam_link1", "Recess"), ("base_link", "wam_link2", "Recess")),
+    "pedestal": (),
+}
 
 
 # --------------------------------------------------------------------------- XML
@@ -247,10 +286,8 @@ def urdf_text(variant: str = "paper", planar: bool = False, spec: RobotSpec = SP
         u.joint("base_yaw_joint", "continuous", "base_y_link", "base_link", axis=(0, 0, 1),
                 effort=1e5, velocity=yaw_rate_max)
 
-    # chassis: a 0.7 m x 0.31 m box between the wheels, from 0.05 m below base_link to the top plate
-    top, bottom = base.top_plate_above_base_link_m, -0.05
-    chassis = Shape("box", (0.7, 0.31, round(top - bottom, 12)), (0.0, 0.0, round((top + bottom) / 2, 12)))
-    u.link("base_link", base.total_mass_kg - 4 * base.wheel_mass_kg, chassis, "chassis")
+    # chassis: the body's box, from its ground clearance to the top plate (the wheels inside its footprint)
+    u.link("base_link", base.total_mass_kg - 4 * base.wheel_mass_kg, chassis_shape(base), "chassis")
     wheel = Shape("cylinder", (r, base.wheel_width_m), rpy=ALONG_Y)
     for wheel_name, (x, y) in wheel_positions(base.half_wheelbase_m, base.half_track_m).items():
         u.link(f"wheel_{wheel_name}_link", base.wheel_mass_kg, wheel, "wheel")
@@ -281,20 +318,44 @@ OUTPUTS: dict[str, tuple[str, bool]] = {
 }
 
 
+def srdf_text(variant: str = "paper", spec: RobotSpec = SPEC) -> str:
+    """The variant's SRDF (MoveIt's format): the link pairs never checked for contact, i.e. the
+    neighbours in the chain (``Adjacent``) and :data:`DISABLED_PAIRS` (with their reason)."""
+    root = ET.fromstring(urdf_text(variant, False, spec))
+    out = ET.Element("robot", {"name": root.get("name")})
+    out.append(ET.Comment(f" Generated by `python -m mmpc.tools.urdf_gen` (variant {variant!r}): do not edit. "
+                          "Pairs of links that are never checked for contact; every other pair is. "))
+    with_geometry = {ln.get("name") for ln in root.findall("link") if ln.find("collision") is not None}
+    for j in root.findall("joint"):
+        a, b = j.find("parent").get("link"), j.find("child").get("link")
+        if a in with_geometry and b in with_geometry:
+            ET.SubElement(out, "disable_collisions", {"link1": a, "link2": b, "reason": "Adjacent"})
+    for a, b, reason in DISABLED_PAIRS[variant]:
+        ET.SubElement(out, "disable_collisions", {"link1": a, "link2": b, "reason": reason})
+    ET.indent(out, space="  ")
+    return '<?xml version="1.0"?>\n' + ET.tostring(out, encoding="unicode") + "\n"
+
+
+def _all_files() -> dict[str, str]:
+    """Every generated file: name -> text (the URDFs and one SRDF a variant)."""
+    files = {f: urdf_text(v, p) for f, (v, p) in OUTPUTS.items()}
+    files.update({srdf_filename(v): srdf_text(v) for v in VARIANTS})
+    return files
+
+
 def write_all(out_dir: Path = URDF_DIR) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for filename, (variant, planar) in OUTPUTS.items():
+    for filename, text in _all_files().items():
         path = out_dir / filename
-        path.write_text(urdf_text(variant, planar))
+        path.write_text(text)
         paths.append(path)
     return paths
 
 
 def stale_files(out_dir: Path = URDF_DIR) -> list[str]:
-    """Checked-in URDFs that differ from what the generator writes now."""
-    return [f for f, (v, p) in OUTPUTS.items()
-            if not (out_dir / f).exists() or (out_dir / f).read_text() != urdf_text(v, p)]
+    """Checked-in files that differ from what the generator writes now."""
+    return [f for f, text in _all_files().items() if not (out_dir / f).exists() or (out_dir / f).read_text() != text]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,21 +15,21 @@
   </material>
   <link name="base_link">
     <inertial>
-      <origin xyz="0 0 0.165" rpy="0 0 0" />
+      <origin xyz="0 0 0.1515" rpy="0 0 0" />
       <mass value="99" />
-      <inertia ixx="2.3182499999999995" ixy="0" ixz="0" iyy="5.567925" iyz="0" izz="4.835325" />
+      <inertia ixx="3.7855042500000002" ixy="0" ixz="0" iyy="5.99980425" iyz="0" izz="6.339300000000001" />
     </inertial>
     <visual>
-      <origin xyz="0 0 0.165" rpy="0 0 0" />
+      <origin xyz="0 0 0.1515" rpy="0 0 0" />
       <geometry>
-        <box size="0.7 0.31 0.43" />
+        <box size="0.72 0.5 0.457" />
       </geometry>
       <material name="chassis" />
     </visual>
     <collision>
-      <origin xyz="0 0 0.165" rpy="0 0 0" />
+      <origin xyz="0 0 0.1515" rpy="0 0 0" />
       <geometry>
-        <box size="0.7 0.31 0.43" />
+        <box size="0.72 0.5 0.457" />
       </geometry>
     </collision>
   </link>
@@ -168,21 +168,21 @@
   </joint>
   <link name="wam_link1">
     <inertial>
-      <origin xyz="0 0 -0.04" rpy="0 0 0" />
+      <origin xyz="0 0 -0.145" rpy="0 0 0" />
       <mass value="10.7677" />
-      <inertia ixx="0.06281158333333334" ixy="0" ixz="0" iyy="0.06281158333333334" iyz="0" izz="0.053838500000000004" />
+      <inertia ixx="0.030306588958333335" ixy="0" ixz="0" iyy="0.030306588958333335" iyz="0" izz="0.03889831625000001" />
     </inertial>
     <visual>
-      <origin xyz="0 0 -0.04" rpy="0 0 0" />
+      <origin xyz="0 0 -0.145" rpy="0 0 0" />
       <geometry>
-        <cylinder radius="0.1" length="0.2" />
+        <cylinder radius="0.085" length="0.11" />
       </geometry>
       <material name="wam" />
     </visual>
     <collision>
-      <origin xyz="0 0 -0.04" rpy="0 0 0" />
+      <origin xyz="0 0 -0.145" rpy="0 0 0" />
       <geometry>
-        <cylinder radius="0.1" length="0.2" />
+        <cylinder radius="0.085" length="0.11" />
       </geometry>
     </collision>
   </link>
@@ -222,21 +222,21 @@
   </joint>
   <link name="wam_link3">
     <inertial>
-      <origin xyz="0 0 0.305" rpy="0 0 0" />
+      <origin xyz="0 0 0.32" rpy="0 0 0" />
       <mass value="1.8023" />
-      <inertia ixx="0.03697343354166666" ixy="0" ixz="0" iyy="0.03697343354166666" iyz="0" izz="0.0018248287499999997" />
+      <inertia ixx="0.03269297104166668" ixy="0" ixz="0" iyy="0.03269297104166668" iyz="0" izz="0.0018248287499999997" />
     </inertial>
     <visual>
-      <origin xyz="0 0 0.305" rpy="0 0 0" />
+      <origin xyz="0 0 0.32" rpy="0 0 0" />
       <geometry>
-        <cylinder radius="0.045" length="0.49" />
+        <cylinder radius="0.045" length="0.4600000000000001" />
       </geometry>
       <material name="wam" />
     </visual>
     <collision>
-      <origin xyz="0 0 0.305" rpy="0 0 0" />
+      <origin xyz="0 0 0.32" rpy="0 0 0" />
       <geometry>
-        <cylinder radius="0.045" length="0.49" />
+        <cylinder radius="0.045" length="0.4600000000000001" />
       </geometry>
     </collision>
   </link>
@@ -249,21 +249,21 @@
   </joint>
   <link name="wam_link4">
     <inertial>
-      <origin xyz="-0.045 -0.125 0" rpy="1.5707963267948966 0 0" />
+      <origin xyz="-0.045 -0.12 0" rpy="1.5707963267948966 0 0" />
       <mass value="2.17266" />
-      <inertia ixx="0.0121850015" ixy="0" ixz="0" iyy="0.0121850015" iyz="0" izz="0.0017381280000000002" />
+      <inertia ixx="0.011297832" ixy="0" ixz="0" iyy="0.011297832" iyz="0" izz="0.0017381280000000002" />
     </inertial>
     <visual>
-      <origin xyz="-0.045 -0.125 0" rpy="1.5707963267948966 0 0" />
+      <origin xyz="-0.045 -0.12 0" rpy="1.5707963267948966 0 0" />
       <geometry>
-        <cylinder radius="0.04" length="0.25" />
+        <cylinder radius="0.04" length="0.24" />
       </geometry>
       <material name="wam" />
     </visual>
     <collision>
-      <origin xyz="-0.045 -0.125 0" rpy="1.5707963267948966 0 0" />
+      <origin xyz="-0.045 -0.12 0" rpy="1.5707963267948966 0 0" />
       <geometry>
-        <cylinder radius="0.04" length="0.25" />
+        <cylinder radius="0.04" length="0.24" />
       </geometry>
     </collision>
   </link>
@@ -276,21 +276,21 @@
   </joint>
   <link name="wam_link5">
     <inertial>
-      <origin xyz="0 0 0.26" rpy="0 0 0" />
+      <origin xyz="0 0 0.24" rpy="0 0 0" />
       <mass value="0.35656" />
-      <inertia ixx="0.0003706738333333333" ixy="0" ixz="0" iyy="0.0003706738333333333" iyz="0" izz="0.000361017" />
+      <inertia ixx="0.000249592" ixy="0" ixz="0" iyy="0.000249592" iyz="0" izz="0.000285248" />
     </inertial>
     <visual>
-      <origin xyz="0 0 0.26" rpy="0 0 0" />
+      <origin xyz="0 0 0.24" rpy="0 0 0" />
       <geometry>
-        <cylinder radius="0.045" length="0.08" />
+        <cylinder radius="0.04" length="0.06" />
       </geometry>
       <material name="wam" />
     </visual>
     <collision>
-      <origin xyz="0 0 0.26" rpy="0 0 0" />
+      <origin xyz="0 0 0.24" rpy="0 0 0" />
       <geometry>
-        <cylinder radius="0.045" length="0.08" />
+        <cylinder radius="0.04" length="0.06" />
       </geometry>
     </collision>
   </link>
@@ -330,21 +330,21 @@
   </joint>
   <link name="wam_link7">
     <inertial>
-      <origin xyz="0 0 0.0509" rpy="0 0 0" />
+      <origin xyz="0 0 0.0534" rpy="0 0 0" />
       <mass value="0.07548" />
-      <inertia ixx="4.072775000000001e-05" ixy="0" ixz="0" iyy="4.072775000000001e-05" iyz="0" izz="7.64235e-05" />
+      <inertia ixx="3.160725e-05" ixy="0" ixz="0" iyy="3.160725e-05" iyz="0" izz="6.0384e-05" />
     </inertial>
     <visual>
-      <origin xyz="0 0 0.0509" rpy="0 0 0" />
+      <origin xyz="0 0 0.0534" rpy="0 0 0" />
       <geometry>
-        <cylinder radius="0.045" length="0.02" />
+        <cylinder radius="0.04" length="0.015" />
       </geometry>
       <material name="wam" />
     </visual>
     <collision>
-      <origin xyz="0 0 0.0509" rpy="0 0 0" />
+      <origin xyz="0 0 0.0534" rpy="0 0 0" />
       <geometry>
-        <cylinder radius="0.045" length="0.02" />
+        <cylinder radius="0.04" length="0.015" />
       </geometry>
     </collision>
   </link>

@@ -81,6 +81,13 @@ class SymbolicKinematics:
             R_0[i] = R_joint @ rot_axis_sx(axis, self.q[joint.idx_q])
             axes_0.append((joint.idx_v, R_joint @ ca.DM(axis)))    # the axis is unchanged by its own motion
             origins_0.append(p_0[i])
+        # every link frame of the arm in base_link: (p, R) as SX in q (for the collision spheres)
+        self.link_poses_base: dict[str, tuple[ca.SX, ca.SX]] = {}
+        for f in model.frames:
+            if f.type == pin.FrameType.BODY:
+                k = f.parentJoint
+                self.link_poses_base[f.name] = (p_0[k] + R_0[k] @ ca.DM(f.placement.translation),
+                                                R_0[k] @ ca.DM(f.placement.rotation))
         frame = model.frames[model.getFrameId(EE_FRAME)]
         j = frame.parentJoint
         self.R_base_ee = R_0[j] @ ca.DM(frame.placement.rotation)

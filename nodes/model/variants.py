@@ -35,3 +35,13 @@ def urdf_filename(variant: str = DEFAULT_VARIANT, planar: bool = False) -> str:
 def urdf_path(variant: str = DEFAULT_VARIANT, planar: bool = False) -> Path:
     """Path of the checked-in URDF of ``variant`` (planar: with the base's x, y, yaw joints)."""
     return URDF_DIR / urdf_filename(variant, planar)
+
+
+def srdf_filename(variant: str = DEFAULT_VARIANT) -> str:
+    """``mmpc.srdf``, ``mmpc_pedestal.srdf``: the pairs of links never checked for contact."""
+    return urdf_filename(variant).replace(".urdf", ".srdf")
+
+
+def srdf_path(variant: str = DEFAULT_VARIANT) -> Path:
+    """Path of the checked-in SRDF of ``variant`` (written by ``python -m mmpc.tools.urdf_gen``)."""
+    return URDF_DIR / srdf_filename(variant)

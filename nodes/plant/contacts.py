@@ -1,0 +1,157 @@
+"""Contacts of the simulated robot: the URDF's own shapes, measured by PyBullet (ground truth).
+
+    checker = ContactChecker.standalone("paper")          # its own DIRECT client, fixed base
+    checker.set_configuration(q, base_pose=(x, y, yaw))
+    for c in checker.contacts(tol_m=0.001): print(c)      # wam_link3 / base_link 12.3 mm
+
+A contact is a pair of bodies closer than zero: PyBullet's closest points (GJK/EPA on the
+URDF's boxes and cylinders) give the signed distance, so a penetration depth is known however
+deep it is. Checked: every pair of the robot's links the SRDF does not disable
+(``mmpc.model.collision``), every link against the floor (z = 0) but the wheels, and every link
+against each obstacle body. The physics does not respond to these contacts (the simulated arm
+would pass through; PyBullet's self-collision stays off): the checker only measures, so that
+a contact is counted at its true depth instead of being hidden by a contact force.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+
+from mmpc.model.collision import CollisionModel, collision_model
+from mmpc.model.variants import urdf_path
+
+__all__ = ["Contact", "ContactChecker", "FLOOR"]
+
+FLOOR = "floor"
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Two bodies overlapping by ``depth_m`` (> 0), at ``point_world_m``."""
+
+    body_a: str
+    body_b: str
+    depth_m: float
+    point_world_m: tuple[float, float, float]
+
+    @property
+    def pair(self) -> str:
+        return f"{self.body_a}/{self.body_b}"
+
+    def __str__(self) -> str:
+        return f"{self.pair} {1e3 * self.depth_m:.1f} mm"
+
+
+class ContactChecker:
+    """Signed distances between the robot's links, the floor and obstacle bodies (module doc)."""
+
+    def __init__(self, bullet, robot_body: int, link_index: dict[str, int], collision: CollisionModel,
+                 floor_exempt: Iterable[str] | None = None):
+        """``bullet``: pybullet's functions bound to a client (an object with ``getClosestPoints``
+        etc.); ``link_index``: link name -> PyBullet link index (-1 for the root)."""
+        self._bc = bullet
+        self.robot_body = robot_body
+        self.collision = collision
+        self._index = dict(link_index)
+        missing = [n for n in collision.primitives if n not in self._index]
+        if missing:
+            raise ValueError(f"contact checker: links {missing} of the collision model are not in the PyBullet body")
+        self.pairs = [(a, b, self._index[a], self._index[b]) for a, b in collision.checked_pairs]
+        exempt = set(floor_exempt if floor_exempt is not None else
+                     (n for n in collision.base_links if n.startswith("wheel_")))
+        self.floor_links = [(n, self._index[n]) for n in sorted(collision.primitives) if n not in exempt]
+        self._floor = self._add_floor()
+        self.obstacles: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ set-up
+    @classmethod
+    def standalone(cls, variant: str = "paper", collision: CollisionModel | None = None) -> "ContactChecker":
+        """A checker with its own PyBullet DIRECT client and the planar URDF (for tests, studies)."""
+        import pybullet
+
+        cid = pybullet.connect(pybullet.DIRECT)
+        bc = _Bound(cid)
+        body = bc.loadURDF(str(urdf_path(variant, planar=True)), useFixedBase=True)
+        index = {bc.getBodyInfo(body)[0].decode(): -1}
+        joints = {}
+        for j in range(bc.getNumJoints(body)):
+            info = bc.getJointInfo(body, j)
+            index[info[12].decode()] = j
+            joints[info[1].decode()] = j
+        checker = cls(bc, body, index, collision or collision_model(variant))
+        checker._joints = joints
+        checker._owns_client = cid
+        return checker
+
+    def _add_floor(self) -> int:
+        bc = self._bc
+        shape = bc.createCollisionShape(bc.GEOM_PLANE)
+        floor = bc.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape)
+        bc.setCollisionFilterGroupMask(floor, -1, 0, 0)   # measured only: no contact forces
+        return floor
+
+    def add_obstacle_body(self, name: str, body: int) -> None:
+        """Check every link against ``body`` (an obstacle the caller created) from now on."""
+        self.obstacles[name] = body
+
+    def remove_obstacle_body(self, name: str) -> None:
+        self.obstacles.pop(name, None)
+
+    def set_configuration(self, q, base_pose=(0.0, 0.0, 0.0)) -> None:
+        """Standalone checkers only: put the robot at (x, y, yaw) with arm angles q."""
+        bc = self._bc
+        names = ("base_x_joint", "base_y_joint", "base_yaw_joint", *self.collision.robot.arm_joint_names)
+        for name, value in zip(names, (*base_pose, *np.asarray(q, float))):
+            bc.resetJointState(self.robot_body, self._joints[name], float(value))
+
+    def close(self) -> None:
+        cid = getattr(self, "_owns_client", None)
+        if cid is not None:
+            import pybullet
+
+            pybullet.disconnect(cid)
+            self._owns_client = None
+
+    # ------------------------------------------------------------------ the check
+    def distances(self, max_distance_m: float = 0.0) -> dict[str, tuple[float, tuple[float, float, float]]]:
+        """``"a/b"`` -> (signed distance, point) for every checked pair closer than max_distance_m."""
+        bc, body, out = self._bc, self.robot_body, {}
+
+        def closest(key: str, points) -> None:
+            if points:
+                best = min(points, key=lambda p: p[8])
+                out[key] = (float(best[8]), tuple(float(v) for v in best[5]))
+
+        for a, b, ia, ib in self.pairs:
+            closest(f"{a}/{b}", bc.getClosestPoints(body, body, max_distance_m, ia, ib))
+        for name, i in self.floor_links:
+            closest(f"{name}/{FLOOR}", bc.getClosestPoints(body, self._floor, max_distance_m, i, -1))
+        for obstacle, ob in self.obstacles.items():
+            for name in self.collision.primitives:
+                closest(f"{name}/{obstacle}", bc.getClosestPoints(body, ob, max_distance_m, self._index[name], -1))
+        return out
+
+    def contacts(self, tol_m: float = 0.0) -> list[Contact]:
+        """Every pair overlapping by more than ``tol_m``, deepest first."""
+        found = [Contact(*key.split("/", 1), -d, point) for key, (d, point) in self.distances(-tol_m).items()
+                 if -d > tol_m]
+        return sorted(found, key=lambda c: -c.depth_m)
+
+
+class _Bound:
+    """pybullet's functions bound to one client id."""
+
+    def __init__(self, client_id: int) -> None:
+        self.client_id = client_id
+
+    def __getattr__(self, name: str):
+        import pybullet
+
+        value = getattr(pybullet, name)
+        if callable(value):
+            value = functools.partial(value, physicsClientId=self.client_id)
+        setattr(self, name, value)
+        return value
