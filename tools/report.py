@@ -25,7 +25,10 @@ Table (``summary.md`` and ``summary.json``), one row a run:
   ``<plant>: constraints`` status on ``diagnostics`` (``mmpc.plant.monitor``: checked every
   physics step on the true state): the number of episodes (separate entries into violation)
   summed over its constraints (joint positions and speeds, wheel speeds, end-effector box,
-  manipulability), the per-constraint values in the JSON. A log without that status falls back
+  manipulability, contacts), the per-constraint values in the JSON. Contacts (``contact``: two
+  bodies overlapping deeper than the plant's tolerance, an episode per pair entering contact)
+  are also shown apart in the column, ``5 (3 contact)``, and the JSON lists each pair that was
+  in contact with its worst depth (``contacts_worst_mm``, e.g. ``"base_link/wam_link3": 98.7``). A log without that status falls back
   to ``joint_states`` samples in which some joint is beyond its URDF position limits or
   ``velocity`` limit by more than ``LIMIT_TOL`` (URDF from the file: ``mmpc.urdf`` metadata,
   else the ``robot_description`` topic); the JSON's ``violations_source`` says which.
@@ -110,19 +113,36 @@ class Violations:
     source: str  # "plant diagnostics" | "joint_states vs URDF"
     count: int  # plant: episodes summed over constraints; fallback: violating samples
     detail: dict[str, float]
+    contacts_worst_mm: dict[str, float] = field(default_factory=dict)  # "a/b" -> worst depth, mm (plant only)
+
+    @property
+    def contact_episodes(self) -> int | None:
+        """Contact episodes in ``count`` (None: the plant did not check contacts)."""
+        v = self.detail.get("violation.contact.episodes")
+        return None if v is None else int(v)
 
 
 def plant_violations(values: dict[str, str]) -> Violations:
-    """The plant's cumulative ``violation.<name>.<what>`` values (one constraints status)."""
-    detail = {}
+    """The plant's cumulative ``violation.<name>.<what>`` values and its ``"a/b"`` contact
+    pairs (worst depth, mm), from one constraints status."""
+    detail, contacts = {}, {}
     for k, v in values.items():
-        if k.startswith("violation."):
+        if k.startswith("violation.") or "/" in k:
             try:
-                detail[k] = float(v)
+                (detail if k.startswith("violation.") else contacts)[k] = float(v)
             except ValueError:
                 continue
     episodes = sum(v for k, v in detail.items() if k.endswith(".episodes"))
-    return Violations("plant diagnostics", int(episodes), detail)
+    return Violations("plant diagnostics", int(episodes), detail, contacts)
+
+
+def violations_cell(count: int | None, source: str | None, contact_episodes: int | None) -> str:
+    """The ``violations`` column of every table: the count, its contacts apart when there are
+    any (``5 (3 contact)``), ``*`` when counted from joint_states instead of the plant."""
+    if count is None:
+        return "n/a"
+    text = str(count) + ("*" if source == "joint_states vs URDF" else "")
+    return text + (f" ({contact_episodes} contact)" if contact_episodes else "")
 
 
 @dataclass
@@ -292,6 +312,8 @@ class RunSummary:
     constraint_violations: int | None
     violations_source: str | None
     violations_detail: dict[str, float] | None
+    contact_episodes: int | None  # of constraint_violations; None: contacts not checked
+    contacts_worst_mm: dict[str, float] | None  # "a/b" -> worst depth (mm) of each pair that was in contact
     messages_lost: int | None
     messages_lost_partial: bool
     reference_source: str
@@ -325,6 +347,8 @@ def summarize(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TO
         fallbacks=int(np.count_nonzero(run.fallback)) if len(solve) else None,
         constraint_violations=v.count if v else None, violations_source=v.source if v else None,
         violations_detail=dict(v.detail) if v else None,
+        contact_episodes=v.contact_episodes if v else None,
+        contacts_worst_mm=dict(v.contacts_worst_mm) if v else None,
         messages_lost=run.lost, messages_lost_partial=run.lost_partial, reference_source=run.reference_source,
     )
 
@@ -348,12 +372,13 @@ def markdown_table(rows: list[RunSummary], pos_tol_m: float, ori_tol: float) -> 
                  _fmt(r.final_orientation_error, ".2e"), _fmt(r.planner_converged),
                  _fmt(r.solve_time_mean_s, ".1f", 1e3), _fmt(r.solve_time_max_s, ".1f", 1e3),
                  _fmt(r.solve_time_std_s, ".1f", 1e3), _fmt(r.deadline_misses), _fmt(r.fallbacks),
-                 _fmt(r.constraint_violations) + ("*" if r.violations_source == "joint_states vs URDF" else ""), lost]
+                 violations_cell(r.constraint_violations, r.violations_source, r.contact_episodes), lost]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", f"Converged: within |e_p| <= {pos_tol_m} m and E^theta <= {ori_tol} at the end; settling: "
               "the first time after which every sample stays within both. Violations: the plant's count of "
-              "entries into violation of a constraint (from its diagnostics; marked * when taken instead from "
-              f"joint_states beyond a URDF limit by more than {LIMIT_TOL}: violating samples). "
+              "entries into violation of a constraint, contacts included and shown apart (from its diagnostics; "
+              f"marked * when taken instead from joint_states beyond a URDF limit by more than {LIMIT_TOL}: "
+              "violating samples). "
               "Lost: sequence gaps seen by the logger."]
     return "\n".join(lines) + "\n"
 

@@ -47,7 +47,7 @@ from mmpc.errors import ConfigError
 from mmpc.paths import LAUNCH_DIR
 from mmpc.runtime.launch_file import LaunchPlan, load_launch_file
 from mmpc.runtime.processes import free_port, mmpc_command
-from mmpc.tools.report import ORI_TOL, POS_TOL_M  # the paper's thresholds, defined once
+from mmpc.tools.report import ORI_TOL, POS_TOL_M, violations_cell  # the thresholds and the column, defined once
 
 __all__ = ["PAPER", "ScenarioRun", "RunRequest", "scenario_file", "parse_only", "check_shared_settings",
            "requests_for", "run_scenarios", "table_text", "results_json", "read_events"]
@@ -351,7 +351,8 @@ def _row(r: ScenarioRun) -> list[str]:
             _mm(s["final_position_error_m"]), _num(s["final_orientation_error"], ".1e"),
             _num(s["solve_time_mean_s"], ".1f", 1e3), _num(s["solve_time_max_s"], ".1f", 1e3),
             _num(s["solve_time_std_s"], ".1f", 1e3), _num(s["deadline_misses"], "d"),
-            _num(s["constraint_violations"], "d"), r.stop, _num(r.wall_s, ".0f")]
+            violations_cell(s["constraint_violations"], s.get("violations_source"), s.get("contact_episodes")),
+            r.stop, _num(r.wall_s, ".0f")]
 
 
 def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL) -> str:
@@ -369,7 +370,7 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
               "settling: simulated time after which it stays within both. Solve times: the planner's "
               "solver_stats (the paper: CasADi + IPOPT on a Core i7 2.1 GHz). Violations: the plant's count of "
               "entries into violation of a constraint (joint positions and speeds, wheel speeds, end-effector box, "
-              "manipulability), checked every physics step on the true state."]
+              "manipulability, contacts: shown apart, one a pair entering contact), checked on the true state."]
     lost = [f"{r.name}: {r.summary['messages_lost']}" for r in done if r.summary.get("messages_lost")]
     if lost:
         lines.append("Messages lost (logger sequence gaps): " + ", ".join(lost) + ".")

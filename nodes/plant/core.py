@@ -34,8 +34,16 @@ How the robot is simulated (and where it departs from the real one):
 
 Time is an integer number of physics steps; stamps are integer nanoseconds of simulation
 time, ``t_ns = round(n dt 1e9)`` with dt an exact fraction (1/240 s stays exact at every
-control instant). Self-collision is off (PyBullet's default): the NMPC does not constrain
-it either.
+control instant).
+
+**Contacts are measured, not simulated**: PyBullet's self-collision stays off (its default),
+the floor and the obstacle bodies are collision-filtered out of the physics, so nothing ever
+pushes the robot (a real arm would stop or break; this one passes through, and the tally
+shows by how much). A ``ContactChecker`` (``mmpc.plant.contacts``) on the plant's own body
+measures, every ``contact_check_every_steps`` physics steps (default 1: every step), the signed
+distance of every pair the collision model checks (``mmpc.model.collision``: the SRDF's pairs
+left out), of every link but the wheels to the floor, and of every link to every obstacle; a
+pair overlapping deeper than ``contact_tol_m`` is a ``contact`` violation in the monitor.
 """
 from __future__ import annotations
 
@@ -46,15 +54,19 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
 from mmpc.errors import ConfigError, MmpcError, ModelError
+from mmpc.model.collision import collision_model
 from mmpc.model.mecanum import scale_to_wheel_limit
+from mmpc.model.obstacles import Obstacle
 from mmpc.model.pose import rot_from_quat, rot_z
 from mmpc.model.robot import BASE_FRAME, EE_FRAME, RobotModel
 from mmpc.model.variants import urdf_path as variant_urdf_path
 from mmpc.plant.command import Command, CommandGate
+from mmpc.plant.contacts import ContactChecker
 from mmpc.plant.monitor import ConstraintMonitor
 from mmpc.plant.params import PlantParams
 from mmpc.plant.sensors import (BaseFixSample, DelayLine, JointStateSample, PoseSample, Schedule,
@@ -66,6 +78,8 @@ BASE_JOINTS = ("base_x_joint", "base_y_joint", "base_yaw_joint")
 BASE_AXES = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 #: a drive whose applied torque is this fraction of its limit counts as saturated
 SATURATED = 0.999
+#: obstacle colour in the GUI (RGBA)
+OBSTACLE_RGBA = (0.85, 0.45, 0.1, 0.6)
 
 
 @dataclass(frozen=True)
@@ -172,7 +186,15 @@ class PlantSim:
             qdot_max_rad_s=self.model.qdot_max_rad_s, omega_max_rad_s=self.model.omega_max_rad_s,
             ee_lower_m=None if params.ee_box_lower_m is None else np.asarray(params.ee_box_lower_m, float),
             ee_upper_m=None if params.ee_box_upper_m is None else np.asarray(params.ee_box_upper_m, float),
-            joint_limit_tol_rad=params.joint_limit_tol_rad, speed_limit_tol=params.speed_limit_tol)
+            joint_limit_tol_rad=params.joint_limit_tol_rad, speed_limit_tol=params.speed_limit_tol,
+            contacts_checked=params.contact_check_every_steps > 0)
+        # contacts: measured on this body, never a force (module doc)
+        self.contacts = ContactChecker(self._bc, self.body, self._link_index, collision_model(params.variant))
+        self._contact_every = params.contact_check_every_steps
+        self.contact_wall_s = 0.0   # wall time in the contact checks (the benchmark reports it)
+        self.obstacles: tuple[Obstacle, ...] = ()
+        self._obstacle_bodies: dict[str, int] = {}
+        self.set_obstacles(params.obstacle_set)
 
         rng_js, rng_fix = (np.random.default_rng(s) for s in np.random.SeedSequence(params.seed).spawn(2))
         self._rng_js, self._rng_fix = rng_js, rng_fix
@@ -283,6 +305,47 @@ class PlantSim:
             raise ModelError(f"plant: base_link at {p.tolist()} after reset, expected {list(expected)}; the planar "
                              "joints' origins must put base_link at the model's base height above the world origin")
 
+    # ------------------------------------------------------------------ obstacles
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        """Replace the obstacle bodies at once: static PyBullet bodies (box turned by its yaw,
+        sphere, upright cylinder) with a visual shape for the GUI, filtered out of the physics
+        (no force on the robot) and checked for contact with every link from the next step."""
+        obstacles = tuple(obstacles)
+        names = [o.name for o in obstacles]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"plant: obstacle names must be unique, got {names}")
+        bc = self._bc
+        for name, body in self._obstacle_bodies.items():
+            self.contacts.remove_obstacle_body(name)
+            bc.removeBody(body)
+        self._obstacle_bodies = {}
+        for o in obstacles:
+            body = self._obstacle_body(o)
+            self._obstacle_bodies[o.name] = body
+            self.contacts.add_obstacle_body(o.name, body)
+        self.obstacles = obstacles
+
+    def _obstacle_body(self, o: Obstacle) -> int:
+        bc = self._bc
+        if o.kind == "box":
+            half = [s / 2 for s in o.size_m]
+            col = bc.createCollisionShape(bc.GEOM_BOX, halfExtents=half)
+            vis = bc.createVisualShape(bc.GEOM_BOX, halfExtents=half, rgbaColor=OBSTACLE_RGBA)
+        elif o.kind == "sphere":
+            col = bc.createCollisionShape(bc.GEOM_SPHERE, radius=o.size_m[0])
+            vis = bc.createVisualShape(bc.GEOM_SPHERE, radius=o.size_m[0], rgbaColor=OBSTACLE_RGBA)
+        elif o.kind == "cylinder":   # PyBullet's cylinder axis is the body's z: upright
+            r, h = o.size_m
+            col = bc.createCollisionShape(bc.GEOM_CYLINDER, radius=r, height=h)
+            vis = bc.createVisualShape(bc.GEOM_CYLINDER, radius=r, length=h, rgbaColor=OBSTACLE_RGBA)
+        else:
+            raise ConfigError(f"plant: obstacle {o.name!r} has kind {o.kind!r}, expected box, sphere or cylinder")
+        quat = bc.getQuaternionFromEuler((0.0, 0.0, o.yaw_rad))
+        body = bc.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis,
+                                  basePosition=list(o.center_world_m), baseOrientation=quat)
+        bc.setCollisionFilterGroupMask(body, -1, 0, 0)   # measured only: no contact force
+        return body
+
     # ------------------------------------------------------------------ time
     @property
     def t_ns(self) -> int:
@@ -351,6 +414,10 @@ class PlantSim:
         self.monitor.update(s.arm_q, s.arm_v, s.wheel_v, p_ee,
                             arm_saturated=np.abs(s.arm_tau) >= SATURATED * arm_lim,
                             wheel_saturated=np.abs(s.wheel_tau) >= SATURATED * wheel_lim)
+        if self._contact_every and self.n_steps % self._contact_every == 0:
+            t0 = time.perf_counter()
+            self.monitor.update_contacts(self.contacts.contacts(self.params.contact_tol_m))
+            self.contact_wall_s += time.perf_counter() - t0
         return self._outputs(p_ee, quat_ee)
 
     def _traction_split(self, dv_world: np.ndarray) -> np.ndarray:
@@ -489,12 +556,20 @@ class PlantSim:
             "limits.position_guard_steps": self.limit_guard_steps,
             "base.force_saturated_steps": self.base_saturated_steps,
             "timing.pybullet_wall_s": round(self.pybullet_wall_s, 6),
+            "timing.contact_check_wall_s": round(self.contact_wall_s, 6),
+            "contacts.check_every_steps": self._contact_every,
+            "contacts.obstacles": len(self.obstacles),
         }
         for reason, n in sorted(g.rejected.items()):
             out[f"commands.rejected.{reason}"] = n
         out.update(self.monitor.tracking_summary(self.dt_s))  # drive saturation: on "drives", not a violation
-        out.update(self.monitor.summary(self.dt_s, {"manipulability": 1.0 / self.params.joint_state_rate_hz}))
+        out.update(self.monitor.summary(self.dt_s, {"manipulability": 1.0 / self.params.joint_state_rate_hz,
+                                                    "contact": self._contact_every * self.dt_s}))
         return out
+
+    def contact_status(self) -> dict[str, float]:
+        """``"a/b"`` -> worst depth (mm) of every pair that has been in contact (diagnostics)."""
+        return self.monitor.contact_summary()
 
     def close(self) -> None:
         if self._bc.connected:

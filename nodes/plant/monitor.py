@@ -17,12 +17,22 @@ facts on a robot with torque-limited drives:
   delivered its full torque (URDF effort) against it. The target was inside U but the
   motor could not hold it: gravity and the reaction of the other joints accelerating
   (the mass matrix couples them) back-drove it. A real torque-limited drive does the same.
+
+Contacts (``contact``, m; ``update_contacts``, at the plant's contact-check rate): every pair of
+bodies overlapping deeper than the tolerance (``mmpc.plant.contacts``) has its own tally in
+``contact_pairs`` (``"base_link/wam_link3"``: checks in contact, worst depth, episodes); the
+``contact`` tally sums them: its episodes are the pairs' episodes added up (two pairs entering
+contact together are two), its steps the checks with any contact, its worst the deepest.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Iterable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mmpc.plant.contacts import Contact
 
 __all__ = ["Violation", "ConstraintMonitor"]
 
@@ -61,8 +71,10 @@ class ConstraintMonitor:
     ee_upper_m: np.ndarray | None
     joint_limit_tol_rad: float
     speed_limit_tol: float
+    contacts_checked: bool = False   # a ``contact`` tally from the start (else from the first check)
     tallies: dict[str, Violation] = field(default_factory=dict)
     tracking: dict[str, Violation] = field(default_factory=dict)  # speed over its limit, drive saturated
+    contact_pairs: dict[str, Violation] = field(default_factory=dict)  # "a/b" -> its contacts (m), once seen
 
     def __post_init__(self) -> None:
         self.tallies = {
@@ -74,6 +86,8 @@ class ConstraintMonitor:
         self.tracking = {"joint_speed": Violation("rad/s"), "wheel_speed": Violation("rad/s")}
         if self.ee_lower_m is not None:
             self.tallies["ee_box"] = Violation("m")
+        if self.contacts_checked:
+            self.tallies["contact"] = Violation("m")
         # updated by ``update``; the others by their own calls, at their own rate
         self._per_step = tuple(n for n in ("joint_position", "joint_speed", "wheel_speed", "ee_box") if n in self.tallies)
         # one vector check for the common case (nothing violated): [q, |qdot|, |omega|, p_ee]
@@ -117,6 +131,26 @@ class ConstraintMonitor:
         if self.ee_lower_m is not None and p_world_ee_m is not None:
             excess_ee = np.maximum(p_world_ee_m - self.ee_upper_m, self.ee_lower_m - p_world_ee_m)
             self.tallies["ee_box"].update(float(np.max(excess_ee)))
+
+    def update_contacts(self, contacts: Iterable[Contact]) -> None:
+        """One contact check: ``contacts`` are the pairs overlapping deeper than the tolerance now."""
+        total = self.tallies.setdefault("contact", Violation("m"))
+        depth_m = {c.pair: c.depth_m for c in contacts}
+        for pair, tally in self.contact_pairs.items():
+            if pair not in depth_m:
+                tally._inside = True
+        for pair, d in depth_m.items():
+            tally = self.contact_pairs.setdefault(pair, Violation("m"))
+            total.episodes += tally._inside   # a pair entering contact: one episode
+            tally.update(d)
+        if depth_m:
+            total.steps += 1
+            total.worst = max(total.worst, *depth_m.values())
+
+    def contact_summary(self) -> dict[str, float]:
+        """``"a/b"`` -> worst depth (mm) of every pair that has been in contact, deepest first."""
+        pairs = sorted(self.contact_pairs.items(), key=lambda kv: -kv[1].worst)
+        return {pair: round(1e3 * v.worst, 3) for pair, v in pairs}
 
     def update_manipulability(self, det_jjt: float, eps: float) -> None:
         """The singularity constraint (15e) as the paper means it: det(J J^T) >= eps (sampled)."""

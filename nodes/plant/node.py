@@ -5,7 +5,8 @@ Declared in one place (``setup``):
 - publishes ``clock``, ``robot_description`` (latched: once at start, and to every ``get``),
   ``joint_states``, ``base_pose_fix``, ``ground_truth/base_pose``, ``ground_truth/ee_pose``,
   ``diagnostics`` (by the runtime: statuses ``<instance>: drives`` and
-  ``<instance>: constraints``) and ``events`` (``watchdog`` when it trips); in realtime the
+  ``<instance>: constraints``, the latter with one KeyValue per pair of bodies that has been
+  in contact, ``"base_link/wam_link3"`` -> worst depth in mm) and ``events`` (``watchdog`` when it trips); in realtime the
   ``drives`` status carries ``state_to_command_arrival_us_p50/_p99``: the whole loop's latency,
   from a joint state's stamp to the arrival of the command answering it (wall clock);
 - subscribes ``cmd`` (pulled by the timing loop, never in a callback);
@@ -190,8 +191,12 @@ class PlantNode(Node):
         self.report("drives", level, msg, drives)
         violations = {k: v for k, v in st.items() if k.startswith("violation.")}
         violated = sorted({k.split(".")[1] for k, v in violations.items() if k.endswith(".steps") and v})
-        self.report("constraints", diag.WARN if violated else diag.OK,
-                    f"violated: {', '.join(violated)}" if violated else "within limits", violations)
+        contacts = self.sim.contact_status()   # "a/b" -> worst depth mm, one KeyValue a pair
+        violations.update(contacts)
+        msg = f"violated: {', '.join(violated)}" if violated else "within limits"
+        if contacts:
+            msg += "; contact (worst mm): " + ", ".join(f"{pair} {mm:.1f}" for pair, mm in contacts.items())
+        self.report("constraints", diag.WARN if violated else diag.OK, msg, violations)
 
 
 class _NodeIO:

@@ -12,9 +12,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from fractions import Fraction
+from typing import Any
 
 from mmpc.errors import ConfigError
 from mmpc.estimator.params import SensorNoise
+from mmpc.model.obstacles import Obstacle, parse_obstacles
 from mmpc.model.variants import DEFAULT_VARIANT, check_variant
 from mmpc.nmpc.config import NmpcConfig
 
@@ -51,6 +53,11 @@ class PlantParams:
                                          # checked at the joint-state rate; None: off
     joint_limit_tol_rad: float = 1e-3    # a joint counts as out of its limits beyond this
     speed_limit_tol: float = 0.02        # measured speed counts as over its limit beyond (1 + tol) * limit
+    contact_tol_m: float = 0.001         # two bodies overlapping deeper than this count as a contact
+    contact_check_every_steps: int = 1   # contacts checked every k-th physics step (a contact shorter than
+                                         # k steps can be missed); 0: not checked (see README)
+    obstacles: tuple[dict[str, Any], ...] = ()  # obstacle bodies in the world (mmpc.model.obstacles); the launch
+                                         # file's top-level ``obstacles:`` section, the planner's same list
     lockstep_timeout_s: float = 5.0      # wall time to wait for the awaited command before stepping on
     lockstep_first_timeout_s: float = 120.0  # the same at instant 0 (the planner builds its solver)
     lockstep_wait_for: tuple[str, ...] = ("estimator", "planner")  # instances to wait for before instant 0
@@ -67,6 +74,12 @@ class PlantParams:
                      "realtime_factor"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"plant param {name!r}: expected > 0, got {getattr(self, name)!r}")
+        if self.contact_tol_m < 0.0:
+            raise ConfigError(f"plant param 'contact_tol_m': expected >= 0, got {self.contact_tol_m!r}")
+        if self.contact_check_every_steps < 0:
+            raise ConfigError("plant param 'contact_check_every_steps': expected >= 0 (0: off), "
+                              f"got {self.contact_check_every_steps!r}")
+        self.obstacle_set  # validated here: errors name the obstacle and its key
         if self.fix_latency_s < 0.0:
             raise ConfigError(f"plant param 'fix_latency_s': expected >= 0, got {self.fix_latency_s!r}")
         if (self.initial_base_pose is None) != (self.initial_q is None):
@@ -77,6 +90,11 @@ class PlantParams:
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ConfigError(f"plant params: tau_s={self.tau_s} must be a whole number of physics_dt_s="
                               f"{self.physics_dt_s} steps (got {ratio:.6g})")
+
+    @property
+    def obstacle_set(self) -> tuple[Obstacle, ...]:
+        """``obstacles`` parsed (``mmpc.model.obstacles.parse_obstacles``)."""
+        return parse_obstacles(list(self.obstacles), source="plant param obstacles")
 
     # --- derived, in integer nanoseconds -------------------------------------------------
     @property
