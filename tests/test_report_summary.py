@@ -207,3 +207,39 @@ def test_reference_falls_back_to_the_launch_scenario(tmp_path):
     assert row.reference_source == "launch scenario"
     assert row.final_position_error_m == pytest.approx(truth["e_p"][-1], abs=1e-9)
     assert row.final_orientation_error == pytest.approx(truth["E"][-1], abs=1e-9)
+
+
+def test_contacts_at_the_plant_are_in_the_violations_column_of_both_tables(tmp_path):
+    """A log whose plant saw the upper arm in the chassis: the count, its contacts apart, and
+    each pair's worst depth, in ``mmpc report``'s summary and in ``mmpc scenarios``' table."""
+    from dataclasses import asdict
+
+    from mmpc.tools.report import load_run, summarize
+    from mmpc.tools.scenarios import ScenarioRun, table_text
+
+    diagnostics = {**PLANT_VIOLATIONS,   # 4 + 2 + 0 episodes, then 3 contact episodes in two pairs
+                   "violation.contact.steps": 120, "violation.contact.time_s": 0.5,
+                   "violation.contact.episodes": 3, "violation.contact.worst_m": 0.0987,
+                   "base_link/wam_link3": 98.7, "wam_link7/floor": 2.5}
+    synthesize(tmp_path / "hit.mcap", scenario="hit", p0=(2, 0, 1.42), p_ref=(0, 0, 0.5), phi_ref=0.0,
+               tau_conv_s=2.0, n=80, rng=np.random.default_rng(2), plant_diagnostics=diagnostics)
+    # the last status counts: its pairs' depths are the full ones (the synthetic log scales the middle one)
+    row = summarize(load_run(tmp_path / "hit.mcap"))
+    assert row.constraint_violations == 9 and row.contact_episodes == 3
+    assert row.contacts_worst_mm == {"base_link/wam_link3": 98.7, "wam_link7/floor": 2.5}
+    assert row.violations_detail["violation.contact.worst_m"] == pytest.approx(0.0987)
+    out = tmp_path / "out"
+    assert mmpc_main(["report", str(tmp_path / "hit.mcap"), "--out", str(out)]) == 0
+    md_row = next(line for line in (out / "summary.md").read_text().splitlines() if line.startswith("| hit |"))
+    assert [c.strip() for c in md_row.strip("|").split("|")][11] == "9 (3 contact)"
+    assert json.loads((out / "summary.json").read_text())["runs"][0]["contacts_worst_mm"]["base_link/wam_link3"] == 98.7
+    run = ScenarioRun("hit", "hit.yaml", "hit.mcap", "hit.log", "lockstep", 1, exit_code=0, wall_s=1.0,
+                      stop="time limit", summary=asdict(row))
+    sc_row = next(line for line in table_text([run]).splitlines() if line.startswith("| hit "))
+    assert [c.strip() for c in sc_row.strip("|").split("|")][10] == "9 (3 contact)"
+    # a run with no contact shows the bare count (the plant checked: 0 contact episodes)
+    clean = {**PLANT_VIOLATIONS, "violation.contact.episodes": 0, "violation.contact.steps": 0}
+    synthesize(tmp_path / "clean.mcap", scenario="clean", p0=(2, 0, 1.42), p_ref=(0, 0, 0.5), phi_ref=0.0,
+               tau_conv_s=2.0, n=40, rng=np.random.default_rng(2), plant_diagnostics=clean)
+    row = summarize(load_run(tmp_path / "clean.mcap"))
+    assert row.contact_episodes == 0 and row.contacts_worst_mm == {} and row.constraint_violations == 6
