@@ -5,8 +5,13 @@ control instant, so nothing but the plant and the wire is measured):
 
 1. **core** (in process, no zenoh): ``PlantSim.step_period`` for ``--periods`` control
    periods. Reports the real-time factor (simulated s per wall s), the wall time per control
-   period, and how it splits between PyBullet's ``stepSimulation`` and the plant's own work
-   (motor targets, limits, sensors, constraint monitors).
+   period, and how it splits between PyBullet's ``stepSimulation``, the contact check and the
+   plant's other work (motor targets, limits, sensors, constraint monitors), and the CPU time
+   of this process (on a shared machine less disturbed than the wall time). Three cases, to
+   show what the contact check costs: ``contact_check_every_steps`` 0 (off) and 1 (every step,
+   the default) at the scenario's start, and 1 with the arm folded into the chassis (three
+   pairs in contact every step, the end-effector box violated too: a worst case), run in turn
+   ``--repeat`` times; each case's run of least CPU time is reported.
 2. **node** (the plant as a real process, the null controller in this process over zenoh):
    the same run end to end. Reports the real-time factor and, per control period (from the
    plant's own loop statistics on its diagnostics): PyBullet's time, the plant's own step
@@ -29,18 +34,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="control periods to simulate per measurement (default 200 = 30 s at tau 0.15 s)")
     parser.add_argument("--scenario", type=int, default=1, help="Table 1 scenario to start from (default 1)")
     parser.add_argument("--core-only", action="store_true", help="skip the measurement over zenoh")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="core: run the three cases in turn this many times, report each one's fastest "
+                             "(on a shared machine the fastest run is the least disturbed; default 3)")
 
 
-def bench_core(periods: int, scenario: int = 1) -> dict[str, float]:
-    """Lockstep of the core alone with a null controller; times in seconds."""
+#: an arm folded into the chassis (shoulder forward, elbow folded): wam_link3, 6 and 7 in base_link
+Q_FOLDED_RAD = (0.0, 1.9, 0.0, 2.5, 0.0, 0.0, 0.0)
+
+
+def bench_core(periods: int, scenario: int = 1, contact_check_every_steps: int = 1,
+               folded: bool = False) -> dict[str, float]:
+    """Lockstep of the core alone with a null controller; times in seconds.
+
+    ``folded``: start from the scenario's base pose with the arm folded into the chassis."""
     from mmpc.plant.command import Command
     from mmpc.plant.core import InitialState, PlantSim
     from mmpc.plant.params import PlantParams
 
-    params = PlantParams(mode="lockstep")
-    with PlantSim(params, InitialState.from_scenario(scenario)) as sim:
+    params = PlantParams(mode="lockstep", contact_check_every_steps=contact_check_every_steps)
+    start = InitialState.from_scenario(scenario)
+    if folded:
+        start = InitialState(start.x_m, start.y_m, start.yaw_rad, Q_FOLDED_RAD)
+    with PlantSim(params, start) as sim:
         zero_u, zero_q = (0.0, 0.0, 0.0), (0.0,) * len(sim.model.arm_joint_names)
         per_period = []
+        cpu_start = time.process_time()
         t_start = time.perf_counter()
         for _ in range(periods):
             t0 = time.perf_counter()
@@ -48,17 +67,27 @@ def bench_core(periods: int, scenario: int = 1) -> dict[str, float]:
             sim.step_period()
             per_period.append(time.perf_counter() - t0)
         wall = time.perf_counter() - t_start
-        physics = sim.pybullet_wall_s
+        cpu = time.process_time() - cpu_start
+        physics, contact = sim.pybullet_wall_s, sim.contact_wall_s
         sim_s = periods * params.tau_s
+        pairs = sim.contact_status()
         return {
+            "contact_check_every_steps": contact_check_every_steps,
+            "pairs_in_contact": len(pairs),
             "periods": periods,
             "sim_s": sim_s,
             "wall_s": wall,
             "real_time_factor": sim_s / wall,
+            "cpu_s": cpu,   # this process's CPU time: less disturbed than the wall time by other load
+            "real_time_factor_cpu": sim_s / cpu,
+            "period_cpu_ms_mean": 1e3 * cpu / periods,
             "period_wall_ms_mean": 1e3 * statistics.fmean(per_period),
             "period_wall_ms_max": 1e3 * max(per_period),
             "pybullet_ms_per_period": 1e3 * physics / periods,
-            "plant_own_ms_per_period": 1e3 * (wall - physics) / periods,
+            "contact_check_ms_per_period": 1e3 * contact / periods,
+            "contact_check_ms_per_call": 1e3 * contact / max(1, sim.n_steps // max(1, contact_check_every_steps))
+            if contact_check_every_steps else 0.0,
+            "plant_own_ms_per_period": 1e3 * (wall - physics - contact) / periods,
             "steps_per_period": params.steps_per_period,
         }
 
@@ -130,8 +159,17 @@ def _print(title: str, figures: dict[str, float]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    core = bench_core(args.periods, args.scenario)
-    _print(f"plant core, lockstep, null controller ({args.periods} periods, PyBullet DIRECT)", core)
+    cases = (("contact check off", 0, False), ("contact check every step", 1, False),
+             ("contact check every step, arm folded into the chassis", 1, True))
+    best: dict[str, dict[str, float]] = {}
+    for _ in range(max(1, args.repeat)):   # interleaved, so that a load change hits every case alike
+        for label, every, folded in cases:
+            core = bench_core(args.periods, args.scenario, every, folded)
+            if label not in best or core["cpu_s"] < best[label]["cpu_s"]:
+                best[label] = core
+    for label, *_ in cases:
+        _print(f"plant core, lockstep, null controller ({args.periods} periods, PyBullet DIRECT), {label} "
+               f"(fastest of {max(1, args.repeat)})", best[label])
     if not args.core_only:
         node = bench_node(args.periods, args.scenario)
         _print(f"plant node over zenoh, lockstep, null controller in another process ({args.periods} periods)", node)

@@ -74,10 +74,11 @@ class ContactChecker:
         self.obstacles: dict[str, int] = {}
         # broad phase: one row a link, in this order; pairs and floor links as rows
         self._links = sorted(collision.primitives)
+        self._link_rows_index = [self._index[n] for n in self._links]
         row = {n: i for i, n in enumerate(self._links)}
-        self._pair_rows = (np.array([row[a] for a, *_ in self.pairs], int), np.array([row[b] for _, b, *_ in self.pairs], int))
-        self._floor_rows = np.array([row[n] for n, _ in self.floor_links], int)
-        self._obstacle_aabb: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._pair_rows = [(row[a], row[b]) for a, b, *_ in self.pairs]
+        self._floor_rows = [row[n] for n, _ in self.floor_links]
+        self._obstacle_aabb: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {}
 
     # ------------------------------------------------------------------ set-up
     @classmethod
@@ -110,7 +111,7 @@ class ContactChecker:
         """Check every link against ``body`` (an obstacle the caller created) from now on."""
         self.obstacles[name] = body
         lo, hi = self._bc.getAABB(body, -1)   # static: its box once
-        self._obstacle_aabb[name] = (np.asarray(lo, float), np.asarray(hi, float))
+        self._obstacle_aabb[name] = (tuple(lo), tuple(hi))
 
     def remove_obstacle_body(self, name: str) -> None:
         self.obstacles.pop(name, None)
@@ -132,11 +133,11 @@ class ContactChecker:
             self._owns_client = None
 
     # ------------------------------------------------------------------ the check
-    def _link_aabbs(self) -> tuple[np.ndarray, np.ndarray]:
-        """World AABBs of the links (rows in ``self._links`` order): lower (n, 3), upper (n, 3)."""
+    def _link_aabbs(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+        """World AABBs (lower, upper corner) of the links, in ``self._links`` order (plain Python:
+        for 13 boxes and 64 pairs it is several times faster than numpy's small-array overhead)."""
         bc, body = self._bc, self.robot_body
-        boxes = np.array([bc.getAABB(body, self._index[n]) for n in self._links], float)
-        return boxes[:, 0, :], boxes[:, 1, :]
+        return [bc.getAABB(body, i) for i in self._link_rows_index]
 
     def distances(self, max_distance_m: float = 0.0,
                   broad_phase: bool = True) -> dict[str, tuple[float, tuple[float, float, float]]]:
@@ -155,14 +156,11 @@ class ContactChecker:
         near_obstacle = {name: links for name in self.obstacles}
         if broad_phase:
             margin = max(float(max_distance_m), 0.0)
-            lo, hi = self._link_aabbs()
-            ra, rb = self._pair_rows
-            near = np.all((lo[ra] <= hi[rb] + margin) & (lo[rb] <= hi[ra] + margin), axis=1)
-            pairs = [p for p, ok in zip(self.pairs, near) if ok]
-            floor_links = [f for f, ok in zip(self.floor_links, lo[self._floor_rows, 2] <= margin) if ok]
-            for name, (olo, ohi) in self._obstacle_aabb.items():
-                ok = np.all((lo <= ohi + margin) & (olo <= hi + margin), axis=1)
-                near_obstacle[name] = [n for n, k in zip(links, ok) if k]
+            boxes = self._link_aabbs()
+            pairs = [p for p, (a, b) in zip(self.pairs, self._pair_rows) if _near(boxes[a], boxes[b], margin)]
+            floor_links = [f for f, r in zip(self.floor_links, self._floor_rows) if boxes[r][0][2] <= margin]
+            for name, box in self._obstacle_aabb.items():
+                near_obstacle[name] = [n for n, b in zip(links, boxes) if _near(b, box, margin)]
         for a, b, ia, ib in pairs:
             closest(f"{a}/{b}", bc.getClosestPoints(body, body, max_distance_m, ia, ib))
         for name, i in floor_links:
@@ -177,6 +175,13 @@ class ContactChecker:
         found = [Contact(*key.split("/", 1), -d, point)
                  for key, (d, point) in self.distances(-tol_m, broad_phase).items() if -d > tol_m]
         return sorted(found, key=lambda c: -c.depth_m)
+
+
+def _near(box_a, box_b, margin_m: float) -> bool:
+    """Two AABBs ((lower), (upper)) closer than ``margin_m`` on every axis (or overlapping)."""
+    (la, ha), (lb, hb) = box_a, box_b
+    return (la[0] <= hb[0] + margin_m and lb[0] <= ha[0] + margin_m and la[1] <= hb[1] + margin_m
+            and lb[1] <= ha[1] + margin_m and la[2] <= hb[2] + margin_m and lb[2] <= ha[2] + margin_m)
 
 
 class _Bound:
