@@ -92,7 +92,7 @@ def bench_core(periods: int, scenario: int = 1, contact_check_every_steps: int =
         }
 
 
-def bench_node(periods: int, scenario: int = 1) -> dict[str, float]:
+def bench_node(periods: int, scenario: int = 1, contact_check_every_steps: int = 1) -> dict[str, float]:
     """The plant as a process (``mmpc node plant --timing lockstep``), answered over zenoh.
 
     The null controller answers each joint state at once with zero speeds; the plant runs
@@ -115,7 +115,9 @@ def bench_node(periods: int, scenario: int = 1) -> dict[str, float]:
             token = s.session.liveliness().declare_token(topics.node_token_key("bench", s.robot))
             plant = start_node_process("plant", endpoint=router.endpoint, robot=s.robot, timing="lockstep",
                                        params={"scenario": scenario, "tau_s": tau_s, "lockstep_wait_for": ["bench"],
-                                               "stop_after_s": periods * tau_s}, log_path=logs / "plant.log")
+                                               "stop_after_s": periods * tau_s,
+                                               "contact_check_every_steps": contact_check_every_steps},
+                                       log_path=logs / "plant.log")
             zero7 = [0.0] * 7
             n, t_first, t_last = 0, None, None
             while n <= periods:
@@ -139,13 +141,16 @@ def bench_node(periods: int, scenario: int = 1) -> dict[str, float]:
     finally:
         router.stop()
     wall = t_last - t_first
-    out = {"periods": periods, "sim_s": periods * tau_s, "wall_s": wall,
+    out = {"contact_check_every_steps": contact_check_every_steps, "periods": periods, "sim_s": periods * tau_s,
+           "wall_s": wall,
            "real_time_factor": periods * tau_s / wall, "period_wall_ms_mean": 1e3 * wall / periods}
     if stats is not None:
         k = float(stats["loop.periods"]) or 1.0
         pybullet_s, step_s = float(stats["timing.pybullet_wall_s"]), float(stats["loop.step_wall_s"])
+        contact_s = float(stats["timing.contact_check_wall_s"])
         out["pybullet_ms_per_period"] = 1e3 * pybullet_s / k
-        out["plant_own_step_ms_per_period"] = 1e3 * (step_s - pybullet_s) / k
+        out["contact_check_ms_per_period"] = 1e3 * contact_s / k
+        out["plant_own_step_ms_per_period"] = 1e3 * (step_s - pybullet_s - contact_s) / k
         out["plant_publish_ms_per_period"] = 1e3 * float(stats["loop.publish_wall_s"]) / k
         out["wait_for_answer_ms_per_period"] = 1e3 * float(stats["loop.wait_wall_s"]) / k
         out["plant_overhead_ms_per_period"] = out["period_wall_ms_mean"] - out["pybullet_ms_per_period"]
@@ -171,8 +176,10 @@ def run(args: argparse.Namespace) -> int:
         _print(f"plant core, lockstep, null controller ({args.periods} periods, PyBullet DIRECT), {label} "
                f"(fastest of {max(1, args.repeat)})", best[label])
     if not args.core_only:
-        node = bench_node(args.periods, args.scenario)
-        _print(f"plant node over zenoh, lockstep, null controller in another process ({args.periods} periods)", node)
+        for every in (0, 1):
+            node = bench_node(args.periods, args.scenario, every)
+            _print(f"plant node over zenoh, lockstep, null controller in another process ({args.periods} periods), "
+                   f"contact check {'every step' if every else 'off'}", node)
     return 0
 
 
