@@ -14,10 +14,11 @@ a contact is counted at its true depth instead of being hidden by a contact forc
 
 A broad phase keeps the check cheap enough for every physics step: PyBullet's axis-aligned
 bounding boxes of the links (13 ``getAABB`` calls) rule out every pair whose boxes are apart by
-more than the distance asked for, and only the rest go to ``getClosestPoints`` (about 0.29 ms
-for all 64 pairs and the floor without it, a few hundredths of a ms with it at rest). The
-boxes contain the shapes, so no pair within the distance is ever ruled out
-(``broad_phase=False`` checks every pair: the tests compare the two).
+more than the distance asked for, and only the rest go to ``getClosestPoints``. With nothing
+near, a check then costs about half a physics step (all 64 pairs and the floor, without it,
+about 2.5 steps; nodes/plant/README.md has the benchmark). The boxes contain the shapes, so no
+pair within the distance is ever ruled out (``broad_phase=False`` checks every pair: the tests
+compare the two).
 """
 from __future__ import annotations
 
