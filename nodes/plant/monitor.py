@@ -141,7 +141,7 @@ class ConstraintMonitor:
                 tally._inside = True
         for pair, d in depth_m.items():
             tally = self.contact_pairs.setdefault(pair, Violation("m"))
-            total.episodes += tally._inside   # a pair entering contact: one episode
+            total.episodes += int(tally._inside)   # a pair entering contact: one episode
             tally.update(d)
         if depth_m:
             total.steps += 1
