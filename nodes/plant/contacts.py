@@ -11,6 +11,14 @@ deep it is. Checked: every pair of the robot's links the SRDF does not disable
 against each obstacle body. The physics does not respond to these contacts (the simulated arm
 would pass through; PyBullet's self-collision stays off): the checker only measures, so that
 a contact is counted at its true depth instead of being hidden by a contact force.
+
+A broad phase keeps the check cheap enough for every physics step: PyBullet's axis-aligned
+bounding boxes of the links (13 ``getAABB`` calls) rule out every pair whose boxes are apart by
+more than the distance asked for, and only the rest go to ``getClosestPoints``. With nothing
+near, a check then costs about half a physics step (all 64 pairs and the floor, without it,
+about 2.5 steps; nodes/plant/README.md has the benchmark). The boxes contain the shapes, so no
+pair within the distance is ever ruled out (``broad_phase=False`` checks every pair: the tests
+compare the two).
 """
 from __future__ import annotations
 
@@ -65,6 +73,13 @@ class ContactChecker:
         self.floor_links = [(n, self._index[n]) for n in sorted(collision.primitives) if n not in exempt]
         self._floor = self._add_floor()
         self.obstacles: dict[str, int] = {}
+        # broad phase: one row a link, in this order; pairs and floor links as rows
+        self._links = sorted(collision.primitives)
+        self._link_rows_index = [self._index[n] for n in self._links]
+        row = {n: i for i, n in enumerate(self._links)}
+        self._pair_rows = [(row[a], row[b]) for a, b, *_ in self.pairs]
+        self._floor_rows = [row[n] for n, _ in self.floor_links]
+        self._obstacle_aabb: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {}
 
     # ------------------------------------------------------------------ set-up
     @classmethod
@@ -96,9 +111,12 @@ class ContactChecker:
     def add_obstacle_body(self, name: str, body: int) -> None:
         """Check every link against ``body`` (an obstacle the caller created) from now on."""
         self.obstacles[name] = body
+        lo, hi = self._bc.getAABB(body, -1)   # static: its box once
+        self._obstacle_aabb[name] = (tuple(lo), tuple(hi))
 
     def remove_obstacle_body(self, name: str) -> None:
         self.obstacles.pop(name, None)
+        self._obstacle_aabb.pop(name, None)
 
     def set_configuration(self, q, base_pose=(0.0, 0.0, 0.0)) -> None:
         """Standalone checkers only: put the robot at (x, y, yaw) with arm angles q."""
@@ -116,8 +134,18 @@ class ContactChecker:
             self._owns_client = None
 
     # ------------------------------------------------------------------ the check
-    def distances(self, max_distance_m: float = 0.0) -> dict[str, tuple[float, tuple[float, float, float]]]:
-        """``"a/b"`` -> (signed distance, point) for every checked pair closer than max_distance_m."""
+    def _link_aabbs(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+        """World AABBs (lower, upper corner) of the links, in ``self._links`` order (plain Python:
+        for 13 boxes and 64 pairs it is several times faster than numpy's small-array overhead)."""
+        bc, body = self._bc, self.robot_body
+        return [bc.getAABB(body, i) for i in self._link_rows_index]
+
+    def distances(self, max_distance_m: float = 0.0,
+                  broad_phase: bool = True) -> dict[str, tuple[float, tuple[float, float, float]]]:
+        """``"a/b"`` -> (signed distance, point) for every checked pair closer than max_distance_m.
+
+        ``broad_phase``: skip the pairs whose bounding boxes are farther apart than
+        max_distance_m on some axis (their distance is larger still): same result, faster."""
         bc, body, out = self._bc, self.robot_body, {}
 
         def closest(key: str, points) -> None:
@@ -125,20 +153,36 @@ class ContactChecker:
                 best = min(points, key=lambda p: p[8])
                 out[key] = (float(best[8]), tuple(float(v) for v in best[5]))
 
-        for a, b, ia, ib in self.pairs:
+        pairs, floor_links, links = self.pairs, self.floor_links, self._links
+        near_obstacle = {name: links for name in self.obstacles}
+        if broad_phase:
+            margin = max(float(max_distance_m), 0.0)
+            boxes = self._link_aabbs()
+            pairs = [p for p, (a, b) in zip(self.pairs, self._pair_rows) if _near(boxes[a], boxes[b], margin)]
+            floor_links = [f for f, r in zip(self.floor_links, self._floor_rows) if boxes[r][0][2] <= margin]
+            for name, box in self._obstacle_aabb.items():
+                near_obstacle[name] = [n for n, b in zip(links, boxes) if _near(b, box, margin)]
+        for a, b, ia, ib in pairs:
             closest(f"{a}/{b}", bc.getClosestPoints(body, body, max_distance_m, ia, ib))
-        for name, i in self.floor_links:
+        for name, i in floor_links:
             closest(f"{name}/{FLOOR}", bc.getClosestPoints(body, self._floor, max_distance_m, i, -1))
         for obstacle, ob in self.obstacles.items():
-            for name in self.collision.primitives:
+            for name in near_obstacle[obstacle]:
                 closest(f"{name}/{obstacle}", bc.getClosestPoints(body, ob, max_distance_m, self._index[name], -1))
         return out
 
-    def contacts(self, tol_m: float = 0.0) -> list[Contact]:
+    def contacts(self, tol_m: float = 0.0, broad_phase: bool = True) -> list[Contact]:
         """Every pair overlapping by more than ``tol_m``, deepest first."""
-        found = [Contact(*key.split("/", 1), -d, point) for key, (d, point) in self.distances(-tol_m).items()
-                 if -d > tol_m]
+        found = [Contact(*key.split("/", 1), -d, point)
+                 for key, (d, point) in self.distances(-tol_m, broad_phase).items() if -d > tol_m]
         return sorted(found, key=lambda c: -c.depth_m)
+
+
+def _near(box_a, box_b, margin_m: float) -> bool:
+    """Two AABBs ((lower), (upper)) closer than ``margin_m`` on every axis (or overlapping)."""
+    (la, ha), (lb, hb) = box_a, box_b
+    return (la[0] <= hb[0] + margin_m and lb[0] <= ha[0] + margin_m and la[1] <= hb[1] + margin_m
+            and lb[1] <= ha[1] + margin_m and la[2] <= hb[2] + margin_m and lb[2] <= ha[2] + margin_m)
 
 
 class _Bound:
