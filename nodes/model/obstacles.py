@@ -4,7 +4,7 @@
     d = signed_distance(obstacles[0], np.array([0.5, 0.0, 0.8]))     # m, < 0 inside
 
 One definition of the geometry serves every part: the plant loads each obstacle as a PyBullet
-body (:func:`pybullet_shape`), the OCP constrains the robot's spheres against it with the same
+body (``PlantSim.set_obstacles``), the OCP constrains the robot's spheres against it with the same
 signed distance written in CasADi (:func:`signed_distance_sx`, also evaluated numerically by
 the checks), and the planner publishes it as a ``visualization_msgs/Marker``.
 
