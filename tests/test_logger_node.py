@@ -51,16 +51,16 @@ def test_every_type_reads_back_identically(start_node, test_session, tmp_path):
     wait_recorded(test_session, len(sent))
     assert logger.stop() == 0
     gids = {out.gid.hex() for out in test_session._outboxes.values()}
+    ours = _streams_of(path, gids)  # the logger also records its own events and diagnostics
 
-    def ours(channel_metadata):  # the logger also records its own events and diagnostics
-        return channel_metadata[smp.META_GID] in gids
-
-    with AnyReader([path]) as reader:
-        conns = [c for c in reader.connections if ours(dict(_channel_meta(path, c.id)))]
-        got_rb = [(c.topic, bytes(raw), plain(reader.deserialize(raw, c.msgtype))) for c, _, raw in reader.messages(conns)]
+    with AnyReader([path]) as reader:  # rosbags gives no sequence: keep the samples we sent
+        sent_payloads = {(t, p) for t, p, _ in sent}
+        got_rb = [(c.topic, bytes(raw), plain(reader.deserialize(raw, c.msgtype))) for c, _, raw in reader.messages()
+                  if (c.topic, bytes(raw)) in sent_payloads]
     with open(path, "rb") as f:
         got_mc = [(ch.topic, bytes(m.data), plain(dec)) for _, ch, m, dec in
-                  make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages() if ours(ch.metadata)]
+                  make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
+                  if (ch.topic, m.sequence >> smp.SEQUENCE_LOW_BITS) in ours]
     # one publisher a topic: each topic's samples arrive in publication order
     for got in (got_rb, got_mc):
         assert sorted(got, key=lambda x: x[0]) == sorted(sent, key=lambda x: x[0])
@@ -73,9 +73,10 @@ def test_every_type_reads_back_identically(start_node, test_session, tmp_path):
     assert meta["mmpc.urdf"][0]["text"] == urdf_sample[2]["data"]
 
 
-def _channel_meta(path, channel_id):
-    with open(path, "rb") as f:
-        return make_reader(f).get_summary().channels[channel_id].metadata
+def _streams_of(path, gids):
+    """(topic, stream index) of every stream of the file from one of these publishers."""
+    return {(m["topic"], int(m["index"])) for m in file_metadata(path).get(smp.META_STREAM, [])
+            if m[smp.META_GID] in gids}
 
 
 def test_sequence_gaps_are_counted_on_diagnostics_and_in_the_file(start_node, test_session, tmp_path):

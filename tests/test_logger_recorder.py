@@ -105,8 +105,9 @@ def test_file_follows_the_ros2_profile(recorded):
     assert len(summary.chunk_indexes) > 1
     topics_seen = {ch.topic for ch in summary.channels.values()}
     assert "/joint_states" in topics_seen and "/ground_truth/ee_pose" in topics_seen
-    # one channel per (key, publisher)
-    assert len(summary.channels) == 2 * len(topics.TOPICS)
+    # one channel per topic (two publishers each), as rosbag2 writes a bag
+    assert sorted(ch.topic for ch in summary.channels.values()) == sorted(t.ros_name for t in topics.TOPICS.values())
+    assert all(ch.schema_id in summary.schemas for ch in summary.channels.values())  # a schema on every channel
 
 
 def test_samples_rebuild_exactly(recorded):
@@ -169,21 +170,43 @@ def test_sequences_beyond_uint32_and_odd_attachments_round_trip(tmp_path):
     assert all(s.payload == p for s in got)
 
 
-def test_unknown_types_and_keys_are_recorded_schemaless(tmp_path):
+def test_samples_without_a_schema_are_counted_not_written(tmp_path):
+    """A channel without a schema makes ``ros2 bag info`` refuse the file: such samples are
+    counted by reason and left out, the rest of the file is intact."""
+    events = codec.encode(codec.new("std_msgs/msg/String", data="ok"))
     with McapRecorder(tmp_path / "u.mcap") as rec:
         rec.record("mmpc/mm0/custom/thing", "application/cdr;acme_msgs/msg/Thing", None, b"\x00\x01\x00\x00abc", 5)
         rec.record("mmpc/mm0/raw", "text/plain", None, b"hello", 6)
-        events = codec.encode(codec.new("std_msgs/msg/String", data="ok"))
         rec.record("mmpc/mm0/events", codec.encoding_for("std_msgs/msg/String"), None, events, 7)
-        assert rec.unknown_types == {"acme_msgs/msg/Thing"}
+        rec.record("mmpc/mm0/events", codec.encoding_for("std_msgs/msg/Int32"), None, b"\x00\x01\x00\x00\x01\x00\x00\x00", 8)
+        assert rec.stray == {"/custom/thing unknown_type": 1, "/raw no_type": 1, "/events type_mismatch": 1}
+        assert rec.messages == 1
     got = list(smp.read_samples(tmp_path / "u.mcap"))
     assert [(s.topic, s.key, s.encoding, s.payload) for s in got] == [
-        ("/custom/thing", "mmpc/mm0/custom/thing", "application/cdr;acme_msgs/msg/Thing", b"\x00\x01\x00\x00abc"),
-        ("/raw", "mmpc/mm0/raw", "text/plain", b"hello"),
         ("/events", "mmpc/mm0/events", "application/cdr;std_msgs/msg/String", events)]
-    with AnyReader([tmp_path / "u.mcap"]) as reader:  # rosbags still opens the file and decodes the rest
-        known = [c for c in reader.connections if c.msgtype == "std_msgs/msg/String"]
-        assert [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages(known)] == ["ok"]
+    with open(tmp_path / "u.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        final = [m for m in reader.iter_metadata() if m.name == "mmpc.loss"][-1].metadata
+    assert [ch.topic for ch in summary.channels.values()] == ["/events"]
+    assert json.loads(final["stray"]) == {"/custom/thing unknown_type": 1, "/events type_mismatch": 1, "/raw no_type": 1}
+
+
+def test_ros2_wire_samples_without_encoding_take_the_type_from_the_key(tmp_path):
+    from mmpc.msgs import ros2
+
+    wire = ros2.Ros2Wire("mm0", 3)
+    row = topics.topic("cmd")
+    msg = codec.new("mmpc_msgs/msg/Command", fallback=1)
+    att = codec.Attachment(1, 5, b"G" * 16).to_bytes()
+    with McapRecorder(tmp_path / "r.mcap") as rec:
+        rec.record(wire.key(row), "zenoh/bytes", att, codec.encode(msg), 10)
+        assert rec.stray == {}
+    (s,) = smp.read_samples(tmp_path / "r.mcap")
+    assert (s.topic, s.key, s.encoding, s.type_name, s.attachment) == ("/cmd", wire.key(row), "zenoh/bytes", row.type, att)
+    with AnyReader([tmp_path / "r.mcap"]) as reader:
+        (c,) = reader.connections
+        assert [reader.deserialize(raw, c.msgtype).fallback for _, _, raw in reader.messages()] == [1]
 
 
 def test_log_times_are_made_strictly_increasing(tmp_path):

@@ -105,6 +105,7 @@ class LoggerNode(Node):
         self._urdf_recorded = bool(urdf_text)
         self._urdf_key = topics.key(_URDF_KEY_NAME, self.robot)
         self._last_lost = 0
+        self._last_stray = 0
         self.skipped_non_put = 0
         prefix = topics.robot_prefix(self.robot)
         self._sub = self.session.declare_subscriber(prefix, zenoh.handlers.FifoChannel(p.depth))
@@ -176,13 +177,16 @@ class LoggerNode(Node):
         lost = sum(s.lost for s in streams)
         values = {"file": str(self.path), "messages": rec.messages, "megabytes": f"{rec.bytes_in / 1e6:.3f}",
                   "lost": lost, "out_of_order": sum(s.out_of_order for s in streams),
-                  "foreign_attachments": rec.foreign_attachments, "unknown_types": ",".join(sorted(rec.unknown_types))}
+                  "foreign_attachments": rec.foreign_attachments, "stray": sum(rec.stray.values())}
+        for what, n in sorted(rec.stray.items()):  # samples not written: no schema for them
+            values[f"stray {what}"] = n
         for s in streams:
             if s.lost or s.out_of_order:
                 values[f"{s.topic} {s.gid[:8]}"] = f"received={s.received} lost={s.lost} out_of_order={s.out_of_order}"
-        level = diag.WARN if lost > self._last_lost else diag.OK
-        self._last_lost = lost
-        self.report("recording", level, f"{rec.messages} messages, {lost} lost", values)
+        stray = sum(rec.stray.values())
+        level = diag.WARN if lost > self._last_lost or stray > self._last_stray else diag.OK
+        self._last_lost, self._last_stray = lost, stray
+        self.report("recording", level, f"{rec.messages} messages, {lost} lost, {stray} stray", values)
 
     def on_stop(self) -> None:
         # what was received before the signal goes into the file (bounded: publishers may go on)

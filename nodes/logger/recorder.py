@@ -2,10 +2,16 @@
 
 ``McapRecorder.record(key, encoding, attachment, payload, log_time_ns)`` writes one sample
 as received (no decode, no re-encode), mapped as ``mmpc.logger.samples`` describes; the
-file opens in Foxglove, ``rosbags`` and ``mcap`` + ``mcap_ros2`` readers:
-profile ``ros2``, message encoding ``cdr``, ``ros2msg`` schemas with every dependency
-(``mmpc.msgs.codec.msgdef``: rosbags' ``generate_msgdef(type, ros_version=2)``, the
-``MSG: pkg/Type`` sections rosbag2 writes), zstd chunks.
+file is what rosbag2's MCAP storage plugin (``rosbag2_storage_mcap/src/mcap_storage.cpp``)
+writes and reads: profile ``ros2``, one channel per topic, message encoding ``cdr``, a
+``ros2msg`` schema on every channel with every dependency (``mmpc.msgs.codec.msgdef``:
+rosbags' ``generate_msgdef(type, ros_version=2)``, the ``MSG: pkg/Type`` sections rosbag2
+writes), channel metadata ``offered_qos_profiles`` (rosbag2's YAML: ``transient_local`` for
+the latched topics) and ``topic_type_hash`` (RIHS01), and at close a ``rosbag2`` metadata
+record (``serialized_metadata``: the bag's metadata YAML, version 9), zstd chunks. It opens
+in Foxglove, ``rosbags`` and ``mcap`` + ``mcap_ros2`` readers. A sample that would need a
+channel without a schema (no type named, unknown type, another type than its topic's) is not
+written but counted (``stray``, reported on diagnostics and in ``mmpc.loss``).
 
 Chunk and flush policy (what a SIGKILL or power loss can cost). A chunk is closed when its
 uncompressed size reaches ``CHUNK_SIZE_BYTES`` or, at the next ``tick``, when it has been
@@ -35,13 +41,14 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import yaml
 from mcap.writer import CompressionType, Writer
 
 import mmpc
 from mmpc.errors import MessageError, MmpcError
 from mmpc.logger import samples as smp
 from mmpc.logger.params import CHUNK_MAX_AGE_S, CHUNK_SIZE_BYTES, LOSS_METADATA_PERIOD_S
-from mmpc.msgs import codec
+from mmpc.msgs import codec, ros2
 from mmpc.paths import REPO_ROOT
 
 PROFILE = "ros2"
@@ -50,6 +57,14 @@ SCHEMA_ENCODING = "ros2msg"
 LIBRARY = f"{smp.LIBRARY_NAME}/{mmpc.__version__}"
 
 META_RUN, META_LAUNCH, META_URDF, META_LOSS = "mmpc.run", "mmpc.launch_config", "mmpc.urdf", "mmpc.loss"
+META_ROSBAG2 = "rosbag2"  # rosbag2's own record: {"serialized_metadata": <BagMetadata YAML>}
+ROSBAG2_METADATA_VERSION = 9
+
+# Why a sample was not written (McapRecorder.stray).
+STRAY_NO_TYPE = "no_type"  # neither the encoding nor the key names a ROS 2 type
+STRAY_UNKNOWN_TYPE = "unknown_type"  # a type the typestore does not know: no schema
+STRAY_TYPE_MISMATCH = "type_mismatch"  # another type than the topic's channel
+STRAY_TOO_MANY_STREAMS = "too_many_streams"  # more than MAX_STREAMS publishers on one topic
 
 
 class RecorderError(MmpcError, OSError):
@@ -183,17 +198,23 @@ class McapRecorder:
             raise RecorderError(f"{self.path}: cannot create the log file: {exc.strerror}") from exc
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
         self._writer.start(profile=PROFILE, library=LIBRARY)
-        self._schemas: dict[str, int] = {}  # type name -> schema id (0: unknown type, no schema)
-        self._channels: dict[tuple[str, str, bytes | None, int], int] = {}
+        self._schemas: dict[str, int] = {}  # type name -> schema id
+        self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, type name)
+        self._channel_qos: dict[str, ros2.Qos] = {}  # topic -> its offered QoS
+        self._kinds: dict[tuple[str, str], tuple[str, str | None]] = {}  # (key, encoding) -> (topic, type)
+        self._stream_ids: dict[tuple, int] = {}  # (topic, key, encoding, gid, high, mode) -> index
+        self._stream_count: dict[str, int] = {}  # topic -> streams so far
+        self._topic_messages: dict[str, int] = {}  # topic -> messages written
         self._streams: dict[tuple[str, bytes], StreamLoss] = {}
         self._last_log_time_ns = 0
+        self._first_log_time_ns: int | None = None
         self._chunk_opened_s: float | None = None  # when the open chunk got its first message
         self._last_loss_s = clock()
         self._loss_dirty = False
         self.messages = 0
         self.bytes_in = 0  # payload bytes recorded
         self.foreign_attachments = 0
-        self.unknown_types: set[str] = set()
+        self.stray: dict[str, int] = {}  # "<topic> <reason>" -> samples not written
         self.closed = False
         self._write_run_metadata()
 
@@ -207,22 +228,41 @@ class McapRecorder:
             except MessageError:  # another format: keep the payload, count it
                 self.foreign_attachments += 1
         mode = smp.ATT_RMW if att is not None else (smp.ATT_NONE if attachment is None else smp.ATT_FOREIGN)
+        kind = self._kinds.get((key, encoding))
+        if kind is None:  # parsed once per (key, encoding)
+            kind = self._kinds[(key, encoding)] = (smp.ros_topic(key), smp.type_of(key, encoding))
+        topic, sample_type = kind
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._register_channel(topic, key, encoding)
+            if channel is None:
+                return
+        channel_id, type_name = channel
+        if sample_type != type_name:
+            self._count_stray(topic, STRAY_TYPE_MISMATCH)
+            return
         gid = att.gid if att is not None else None
         seq_high, seq_low = smp.split_sequence(att.sequence_number) if att is not None else (0, 0)
-        channel_id = self._channels.get((key, encoding, gid, seq_high))
-        if channel_id is None:
-            channel_id = self._register_channel(key, encoding, gid, seq_high, mode)
+        index = self._stream_ids.get((topic, key, encoding, gid, seq_high, mode))
+        if index is None:
+            index = self._register_stream(topic, key, encoding, gid, seq_high, mode)
+            if index is None:
+                return
         if att is not None:
             stream = self._streams.get((key, att.gid))
             if stream is None:
-                stream = self._streams[(key, att.gid)] = StreamLoss(key, smp.ros_topic(key), att.gid.hex())
+                stream = self._streams[(key, att.gid)] = StreamLoss(key, topic, att.gid.hex())
             stream.update(att.sequence_number)
             self._loss_dirty = True
         # strictly increasing log times: every reader then gives the arrival order
         log_time_ns = max(log_time_ns, self._last_log_time_ns + 1)
         self._last_log_time_ns = log_time_ns
+        if self._first_log_time_ns is None:
+            self._first_log_time_ns = log_time_ns
         self._writer.add_message(channel_id, log_time=log_time_ns, data=payload,
-                                 publish_time=att.source_timestamp_ns if att is not None else log_time_ns, sequence=seq_low)
+                                 publish_time=att.source_timestamp_ns if att is not None else log_time_ns,
+                                 sequence=(index << smp.SEQUENCE_LOW_BITS) | seq_low)
+        self._topic_messages[topic] += 1
         self.messages += 1
         self.bytes_in += len(payload)
         if self._file.unsynced:  # the writer just closed a full chunk
@@ -264,6 +304,7 @@ class McapRecorder:
             return
         self.closed = True
         self._write_loss(final=True)
+        self._write_rosbag2_metadata()
         self._writer.finish()
         self._file.sync()
         self._file.close()
@@ -275,25 +316,73 @@ class McapRecorder:
         self.close()
 
     # -- internals ---------------------------------------------------------------------
-    def _schema_for(self, type_name: str | None) -> int:
-        if not type_name:
-            return 0
-        if type_name not in self._schemas:
-            if codec.known(type_name):
-                self._schemas[type_name] = self._writer.register_schema(
-                    type_name, SCHEMA_ENCODING, codec.msgdef(type_name).encode())
-            else:  # a type the typestore does not know: recorded schemaless (replayable, not decodable)
-                self.unknown_types.add(type_name)
-                self._schemas[type_name] = 0
-        return self._schemas[type_name]
+    def _count_stray(self, topic: str, reason: str) -> None:
+        what = f"{topic} {reason}"
+        self.stray[what] = self.stray.get(what, 0) + 1
+        self._loss_dirty = True
 
-    def _register_channel(self, key: str, encoding: str, gid: bytes | None, seq_high: int, mode: str) -> int:
-        schema_id = self._schema_for(codec.typename_of(encoding))
-        metadata = {smp.META_KEY: key, smp.META_ENCODING: encoding, smp.META_GID: gid.hex() if gid else "",
-                    smp.META_SEQ_HIGH: str(seq_high), smp.META_ATTACHMENT: mode}
-        channel_id = self._writer.register_channel(smp.ros_topic(key), MESSAGE_ENCODING, schema_id, metadata)
-        self._channels[(key, encoding, gid, seq_high)] = channel_id
-        return channel_id
+    def _register_channel(self, topic: str, key: str, encoding: str) -> tuple[int, str] | None:
+        """The topic's channel (its first sample names the type), or None (counted as stray)."""
+        type_name = smp.type_of(key, encoding)
+        if type_name is None:
+            self._count_stray(topic, STRAY_NO_TYPE)
+            return None
+        if not codec.known(type_name):
+            self._count_stray(topic, STRAY_UNKNOWN_TYPE)
+            return None
+        schema_id = self._schemas.get(type_name)
+        if schema_id is None:
+            schema_id = self._schemas[type_name] = self._writer.register_schema(
+                type_name, SCHEMA_ENCODING, codec.msgdef(type_name).encode())
+        self._channel_qos[topic] = qos = self._qos_of(key)
+        metadata = {smp.META_QOS: ros2.qos_yaml([qos]),
+                    smp.META_TYPE_HASH: ros2.type_hash(type_name), smp.META_KEY: key}
+        channel_id = self._writer.register_channel(topic, MESSAGE_ENCODING, schema_id, metadata)
+        self._channels[topic] = (channel_id, type_name)
+        self._topic_messages[topic] = 0
+        return self._channels[topic]
+
+    @staticmethod
+    def _qos_of(key: str) -> ros2.Qos:
+        row = smp.table_topic(key)
+        return ros2.qos_of(row) if row is not None else ros2.Qos(history="keep_last", depth=10)
+
+    def _register_stream(self, topic: str, key: str, encoding: str, gid: bytes | None, seq_high: int,
+                         mode: str) -> int | None:
+        index = self._stream_count.get(topic, 0)
+        if index >= smp.MAX_STREAMS:
+            self._count_stray(topic, STRAY_TOO_MANY_STREAMS)
+            return None
+        self._stream_count[topic] = index + 1
+        self._stream_ids[(topic, key, encoding, gid, seq_high, mode)] = index
+        # written outside the chunks, so before the chunk holding its first message
+        self._writer.add_metadata(smp.META_STREAM, {
+            "topic": topic, "index": str(index), smp.META_KEY: key, smp.META_ENCODING: encoding,
+            smp.META_GID: gid.hex() if gid else "", smp.META_SEQ_HIGH: str(seq_high), smp.META_ATTACHMENT: mode})
+        return index
+
+    def _write_rosbag2_metadata(self) -> None:
+        """rosbag2's ``update_metadata`` record: the BagMetadata YAML (rosbag2_storage/yaml.hpp)."""
+        start = self._first_log_time_ns or 0
+        duration = (self._last_log_time_ns - start) if self._first_log_time_ns is not None else 0
+        topics_info = []
+        for topic, (_, type_name) in self._channels.items():
+            topics_info.append({"topic_metadata": {
+                "name": topic, "type": type_name, "serialization_format": MESSAGE_ENCODING,
+                "offered_qos_profiles": [ros2.qos_dict(self._channel_qos[topic])],
+                "type_description_hash": ros2.type_hash(type_name)},
+                "message_count": self._topic_messages[topic]})
+        meta = {
+            "version": ROSBAG2_METADATA_VERSION, "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration}, "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": self.messages, "topics_with_message_count": topics_info,
+            "compression_format": "", "compression_mode": "", "relative_file_paths": [self.path.name],
+            "files": [{"path": self.path.name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": self.messages}],
+            "custom_data": {"mmpc_version": self.run.mmpc_version, "robot": self.run.robot},
+            "ros_distro": ros2.ROS_DISTRO,
+        }
+        self._writer.add_metadata(META_ROSBAG2, {"serialized_metadata": yaml.safe_dump(meta, sort_keys=False)})
 
     def _close_chunk(self) -> None:
         # mcap 1.6 has no public "close the open chunk" (foxglove/mcap PR #1839 adds
@@ -329,6 +418,7 @@ class McapRecorder:
             "received": str(sum(s["received"] for s in streams)), "lost": str(sum(s["lost"] for s in streams)),
             "out_of_order": str(sum(s["out_of_order"] for s in streams)),
             "foreign_attachments": str(self.foreign_attachments), "streams": json.dumps(streams),
+            "stray": json.dumps(self.stray, sort_keys=True),
         })
         self._file.sync()
         self._last_loss_s = self._clock()
