@@ -160,7 +160,28 @@ def check_domain_id(domain_id: int) -> int:
     return domain_id
 
 
-# --------------------------------------------------------------------------- the wire
+# --------------------------------------------------------------------------- keys and tokens
+def topic_key(domain_id: int, fq_name: str, typename: str) -> str:
+    """rmw_zenoh's data key (TopicInfo): ``<domain>/<name without leading and trailing />/<dds type>/<hash>``."""
+    return f"{domain_id}/{fq_name.strip('/')}/{dds_type_name(typename)}/{_type_hash(typename)}"
+
+
+def node_token(domain_id: int, zid: str, node_id: int, namespace: str, node: str, enclave: str = "/") -> str:
+    """A node's liveliness token (design.md: ``@ros2_lv/<domain>/<zid>/<nid>/<nid>/NN/<enclave>/<ns>/<node>``)."""
+    return (f"{ADMIN_SPACE}/{domain_id}/{zid}/{node_id}/{node_id}/{ENTITY_NODE}/{mangle(enclave)}/"
+            f"{mangle(namespace)}/{node}")
+
+
+def endpoint_token(domain_id: int, zid: str, node_id: int, entity_id: int, kind: str, namespace: str,
+                   node: str, fq_name: str, typename: str, qos: Qos, enclave: str = "/") -> str:
+    """A publisher's (``MP``) or subscription's (``MS``) liveliness token (design.md)."""
+    if kind not in (ENTITY_PUBLISHER, ENTITY_SUBSCRIPTION):
+        raise ValueError(f"entity kind {kind!r} (expected MP or MS)")
+    return (f"{ADMIN_SPACE}/{domain_id}/{zid}/{node_id}/{entity_id}/{kind}/{mangle(enclave)}/"
+            f"{mangle(namespace)}/{node}/{mangle(fq_name)}/{dds_type_name(typename)}/"
+            f"{_type_hash(typename)}/{qos_keyexpr(qos)}")
+
+
 @dataclass(frozen=True)
 class Ros2Wire:
     """The rmw_zenoh key layout of one robot: the robot is the ROS namespace (``/mm0/cmd``)."""
@@ -178,30 +199,23 @@ class Ros2Wire:
 
     def topic_name(self, topic: Topic) -> str:
         """The fully qualified ROS 2 name: ``/<robot>/<name>``."""
-        return f"/{self.robot}/{topic.name}"
+        return f"{self.namespace}/{topic.name}"
 
     def key(self, topic: Topic) -> str:
-        """``<domain>/<robot>/<name>/<dds type>/<RIHS01 hash>`` (rmw_zenoh's TopicInfo)."""
-        return (f"{self.domain_id}/{self.robot}/{topic.name}/{dds_type_name(topic.type)}/"
-                f"{_type_hash(topic.type)}")
+        """``<domain>/<robot>/<name>/<dds type>/<RIHS01 hash>``."""
+        return topic_key(self.domain_id, self.topic_name(topic), topic.type)
 
     def prefix(self) -> str:
         """Key expression of every topic of the robot: ``<domain>/<robot>/**``."""
         return f"{self.domain_id}/{self.robot}/**"
 
     def node_token(self, zid: str, node_id: int, node: str) -> str:
-        """A node's liveliness token (design.md: ``.../<nid>/<nid>/NN/<enclave>/<ns>/<node>``)."""
-        return (f"{ADMIN_SPACE}/{self.domain_id}/{zid}/{node_id}/{node_id}/{ENTITY_NODE}/%/"
-                f"{mangle(self.namespace)}/{ros_node_name(node)}")
+        return node_token(self.domain_id, zid, node_id, self.namespace, ros_node_name(node))
 
     def endpoint_token(self, zid: str, node_id: int, entity_id: int, kind: str, node: str,
                        topic: Topic) -> str:
-        """A publisher's (``MP``) or subscription's (``MS``) liveliness token."""
-        if kind not in (ENTITY_PUBLISHER, ENTITY_SUBSCRIPTION):
-            raise ValueError(f"entity kind {kind!r} (expected MP or MS)")
-        return (f"{ADMIN_SPACE}/{self.domain_id}/{zid}/{node_id}/{entity_id}/{kind}/%/"
-                f"{mangle(self.namespace)}/{ros_node_name(node)}/{mangle(self.topic_name(topic))}/"
-                f"{dds_type_name(topic.type)}/{_type_hash(topic.type)}/{qos_keyexpr(qos_of(topic))}")
+        return endpoint_token(self.domain_id, zid, node_id, entity_id, kind, self.namespace, ros_node_name(node),
+                              self.topic_name(topic), topic.type, qos_of(topic))
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,10 @@ Subscribes to everything under the robot's prefix, ``mmpc/<robot>/**`` (unknown 
 the recorder needs only key, encoding and attachment, no topic table), with a blocking FIFO
 (a full queue back-pressures the publishers instead of dropping), and asks once with a
 ``get`` for the last sample of every latched topic (``robot_description``, ``tf_static``,
-``reference``) so that a logger started late still records them. Each loop pass writes up to
+``reference``) so that a logger started late still records them. On the ros2 wire the prefix
+is ``<domain>/<robot>/**`` and the latched samples come from an AdvancedSubscriber with
+history on each latched topic of the table (what a transient-local ROS 2 subscription does);
+the logger then also holds an ``MS`` liveliness token for every topic of the table. Each loop pass writes up to
 ``batch`` samples; the log time is when the loop takes the sample from the queue. The
 recorder's ``tick`` runs every pass (chunk age, periodic loss counts).
 
@@ -24,6 +27,7 @@ from datetime import datetime
 from pathlib import Path
 
 import zenoh
+import zenoh.ext
 
 from mmpc.errors import ConfigError
 from mmpc.logger.params import LoggerParams
@@ -103,13 +107,25 @@ class LoggerNode(Node):
         self.recorder = McapRecorder(self.path, run, chunk_size=p.chunk_size_bytes, chunk_max_age_s=p.chunk_max_age_s,
                                      loss_period_s=p.loss_period_s, fsync=p.fsync)
         self._urdf_recorded = bool(urdf_text)
-        self._urdf_key = topics.key(_URDF_KEY_NAME, self.robot)
+        self._urdf_key = self.layout.key(topics.topic(_URDF_KEY_NAME))
         self._last_lost = 0
         self._last_stray = 0
         self.skipped_non_put = 0
-        prefix = topics.robot_prefix(self.robot)
+        prefix = self.layout.prefix()
         self._sub = self.session.declare_subscriber(prefix, zenoh.handlers.FifoChannel(p.depth))
-        self._latched = self.session.get(prefix, zenoh.handlers.FifoChannel(256), timeout=5.0)
+        self._latched = None
+        self._latched_keys = {self.layout.key(t) for t in topics.TOPICS.values() if t.latched}
+        self._history: list = []  # ros2 wire: one AdvancedSubscriber a latched topic
+        if self.layout.is_ros2:
+            for t in topics.TOPICS.values():
+                self.declare_ros_subscription(t.name)
+                if t.latched:
+                    self._history.append(zenoh.ext.declare_advanced_subscriber(
+                        self.session, self.layout.key(t), zenoh.handlers.FifoChannel(64),
+                        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+                        subscriber_detection=True))
+        else:
+            self._latched = self.session.get(prefix, zenoh.handlers.FifoChannel(256), timeout=5.0)
         self.every(self.ctx.diagnostics_period_s, self._report, wall=True)
 
     def on_start(self) -> None:
@@ -135,6 +151,9 @@ class LoggerNode(Node):
         return n
 
     def _drain_latched(self) -> None:
+        for sub in self._history:  # history and live samples of a latched topic (duplicates skipped)
+            while (sample := sub.try_recv()) is not None:
+                self._record(sample, latched=True)
         if self._latched is None:
             return
         while True:
@@ -154,7 +173,8 @@ class LoggerNode(Node):
             return
         key = str(sample.key_expr)
         attachment = None if sample.attachment is None else sample.attachment.to_bytes()
-        if latched and self.recorder.has_seen(key, attachment):
+        # a latched sample may come twice (live and as history / a reply): keep the first
+        if (latched or key in self._latched_keys) and self.recorder.has_seen(key, attachment):
             return
         payload = sample.payload.to_bytes()
         self.recorder.record(key, str(sample.encoding), attachment, payload, time.time_ns())
@@ -198,4 +218,6 @@ class LoggerNode(Node):
         self._report(0)
         self.emit_event("recorded", f"{self.path} messages={rec.messages} lost={lost}")
         self.log(f"recorded {self.path}: {rec.messages} messages, {lost} lost")
+        for sub in self._history:
+            sub.undeclare()
         self._sub.undeclare()

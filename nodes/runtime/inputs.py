@@ -74,14 +74,21 @@ class LossTracker:
         return len(self._last)
 
 
+#: The encoding zenoh reports for a sample published without one.
+_ZENOH_DEFAULT_ENCODING = "zenoh/bytes"
+
+
 class TopicChecker:
     """Checks every sample of one subscription and counts what it drops."""
 
     def __init__(self, topic_name: str, typename: str, *, check_stamps: bool = True,
-                 max_future_s: float | None = None, now_ns: Callable[[], int | None] | None = None) -> None:
+                 max_future_s: float | None = None, now_ns: Callable[[], int | None] | None = None,
+                 typed_key: bool = False) -> None:
         """``max_future_s`` with ``now_ns`` (the node's clock; None while unknown): refuse a
         sample whose own data stamp (header or clock; not the attachment's fallback, which is on
-        the publisher's wall clock) is further than that ahead of ``now_ns()``."""
+        the publisher's wall clock) is further than that ahead of ``now_ns()``.
+        ``typed_key``: the subscribed key names the type (the ROS 2 wire), so a sample with no
+        encoding (zenoh's default, as rmw_zenoh publishes) is accepted as that type too."""
         if (max_future_s is None) != (now_ns is None):
             raise ValueError("TopicChecker: give both max_future_s and now_ns, or neither")
         if max_future_s is not None and not (math.isfinite(max_future_s) and max_future_s >= 0.0):
@@ -89,6 +96,7 @@ class TopicChecker:
         self.topic_name = topic_name
         self.typename = typename
         self.encoding = codec.encoding_for(typename)
+        self._untyped_ok = ("", _ZENOH_DEFAULT_ENCODING) if typed_key else ()
         self.check_stamps = check_stamps
         self.accepted = 0
         self.dropped: Counter[str] = Counter()
@@ -105,7 +113,7 @@ class TopicChecker:
         """Accept or reject one sample (never raises on bad input)."""
         if not is_put:
             return self._reject("not_put", "a delete sample (expected put)")
-        if encoding != self.encoding:
+        if encoding != self.encoding and encoding not in self._untyped_ok:
             return self._reject("wrong_type", f"encoding '{encoding}' (expected '{self.encoding}')")
         try:
             att = codec.Attachment.from_bytes(attachment)

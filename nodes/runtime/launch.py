@@ -163,10 +163,13 @@ class Launcher:
     def _supervise(self, endpoint: str) -> None:
         import zenoh
 
+        from mmpc.msgs.layout import Layout
         from mmpc.runtime.wire import Inbox
 
         spec = self.plan.spec
-        events = Inbox(self.session, "events", spec.robot, depth=256) if (self.session and self.plan.stop_events) else None
+        layout = Layout(spec.wire, spec.robot, spec.ros_domain_id)
+        events = Inbox(self.session, "events", spec.robot, depth=256, layout=layout) \
+            if (self.session and self.plan.stop_events) else None
         tokens = None
         alive: set[str] = set()
         if self.session is not None:
@@ -235,6 +238,8 @@ class Launcher:
             params["launch_config"] = str(self.plan.path.resolve())   # the run's graph goes into its log
         argv = node_command(n.kind, "--name", n.name, "--robot", spec.robot, "--timing", spec.timing,
                             "--seed", str(spec.seed), "--connect", endpoint, "--params-json", json.dumps(params))
+        if spec.wire != "mmpc":
+            argv += ["--wire", spec.wire, "--ros-domain-id", str(spec.ros_domain_id)]
         if self.plan.scenario is not None:
             argv += ["--scenario-json", json.dumps(self.plan.scenario)]
         return argv + self._zenoh_args(n.entry.identity or n.kind) + list(n.entry.args)

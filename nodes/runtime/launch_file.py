@@ -2,7 +2,9 @@
 
     include: common.yaml            # or a list; relative to this file; merged first, this file on top
     description: scenario 1, lockstep
-    robot: mm0                      # keys mmpc/<robot>/...
+    robot: mm0                      # keys mmpc/<robot>/... (the ROS 2 namespace /mm0 on the ros2 wire)
+    wire: mmpc                      # mmpc (default) | ros2: rmw_zenoh's keys and liveliness (mmpc.msgs.layout)
+    ros_domain_id: 0                # ROS_DOMAIN_ID of the ros2 wire (0..232)
     timing: lockstep                # realtime | lockstep
     seed: 1
     scenario: 1                     # an id of launch_configs/scenarios/table1.yaml, or a mapping (below)
@@ -92,6 +94,8 @@ class LaunchFile:
     nodes: dict[str, NodeEntry]
     description: str = ""
     robot: str = "mm0"
+    wire: Literal["mmpc", "ros2"] = "mmpc"  # key layout of every node (mmpc.msgs.layout)
+    ros_domain_id: int = 0  # the ros2 wire's domain id, 0..232
     timing: Literal["realtime", "lockstep"] = "realtime"
     seed: int = 0
     scenario: int | dict[str, Any] | None = None
@@ -173,6 +177,8 @@ def load_launch_file(path: str | Path, overrides: dict | None = None) -> LaunchP
     except ConfigError:
         _fail(top, "robot", f"a robot name (letters, digits, '_', '-'), got {spec.robot!r}")
     check(spec.duration_s is None or spec.duration_s > 0, "duration_s", "a duration > 0 s")
+    check(0 <= spec.ros_domain_id <= 232, "ros_domain_id", "a ROS domain id 0..232")
+    check(spec.wire != "ros2" or spec.security is None, "wire", "mmpc when 'security' is set (the ACL covers mmpc keys only)")
     enabled = {n: e for n, e in spec.nodes.items() if e.enabled}
     check(bool(enabled), "nodes", "at least one enabled node")
     planned = []

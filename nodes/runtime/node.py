@@ -27,6 +27,13 @@ problem), and when idle sleeps on a doorbell event that every subscription rings
 (at most ``poll_s``, or until the next wall-clock timer). Bad samples are counted and dropped; an exception
 in a handler is reported on diagnostics and the node goes on. SIGINT/SIGTERM end the loop;
 the session is closed explicitly and ``run()`` returns 0.
+
+On the ``ros2`` wire (``NodeContext.wire``, ``mmpc.msgs.layout``) the node is also a ROS 2
+node for rmw_zenoh: its instance name in namespace ``/<robot>``, with the liveliness token
+``@ros2_lv/<domain>/<zid>/0/0/NN/%/%<robot>/<instance>`` from the start of set-up, and one
+``MP`` / ``MS`` token per publication and subscription (entity ids 1, 2, ... in declaration
+order, the topic's QoS as rmw_zenoh encodes it), so that ``ros2 node list`` and ``ros2 topic
+list`` see it.
 """
 from __future__ import annotations
 
@@ -41,7 +48,8 @@ from typing import Any, Callable, ClassVar, Literal
 
 import zenoh
 
-from mmpc.msgs import codec, topics
+from mmpc.msgs import codec, ros2, topics
+from mmpc.msgs.layout import Layout, Wire
 from mmpc.runtime import diagnostics as diag
 from mmpc.runtime.clock import Clock, SimClock, WallClock
 from mmpc.runtime.inputs import Received
@@ -59,6 +67,8 @@ class NodeContext:
     kind: str = ""  # the registry name of the node type (e.g. "plant")
     robot: str = topics.DEFAULT_ROBOT
     timing: Timing = "realtime"  # realtime: wall clock; lockstep: the `clock` topic is "now"
+    wire: Wire = "mmpc"  # key layout: mmpc | ros2 (rmw_zenoh's keys and liveliness tokens)
+    domain_id: int = 0  # ROS_DOMAIN_ID on the ros2 wire
     seed: int = 0
     scenario: dict | None = None  # the launch file's resolved scenario (None when not given)
     zenoh: ZenohParams = field(default_factory=ZenohParams)
@@ -114,6 +124,9 @@ class Node:
         self.ctx = ctx
         self.name = ctx.instance
         self.robot = topics.check_robot_name(ctx.robot)
+        self.layout = Layout(ctx.wire, self.robot, ctx.domain_id)
+        self._ros_tokens: list = []  # rmw_zenoh liveliness tokens (ros2 wire)
+        self._ros_entities = 0  # entity ids given so far (the node is 0)
         self.session: zenoh.Session | None = None
         self.clock: Clock = WallClock()
         self._wall = WallClock()
@@ -173,17 +186,37 @@ class Node:
         """
         inbox = Inbox(self._session(), topic, self.robot, depth=depth, overflow=overflow, check_stamps=check_stamps,
                       wake=self._wake if wake else None, max_future_s=max_future_s,
-                      now_ns=None if max_future_s is None else self._clock_now_for_checks)
+                      now_ns=None if max_future_s is None else self._clock_now_for_checks, layout=self.layout)
         self._inboxes.append(inbox)
+        self._declare_ros_endpoint(ros2.ENTITY_SUBSCRIPTION, inbox.topic)
         if on_message is not None:
             self._handlers.append((inbox, on_message))
         return inbox
 
     def publish(self, topic: str) -> Outbox:
         """A publisher of a topic of the table (``outbox.put(msg)``)."""
-        out = Outbox(self._session(), topic, self.robot)
+        out = Outbox(self._session(), topic, self.robot, layout=self.layout)
         self._outboxes.append(out)
+        self._declare_ros_endpoint(ros2.ENTITY_PUBLISHER, out.topic)
         return out
+
+    def declare_ros_subscription(self, topic: str) -> None:
+        """On the ros2 wire, the ``MS`` token of a subscription the node makes by itself
+        (e.g. the logger's one subscription to every key); nothing on the mmpc wire."""
+        self._declare_ros_endpoint(ros2.ENTITY_SUBSCRIPTION, topics.topic(topic))
+
+    def _declare_ros_endpoint(self, kind: str, topic: topics.Topic) -> None:
+        if not self.layout.is_ros2:
+            return
+        if not self._ros_tokens:  # the node's own token first (rmw_zenoh: at rmw_create_node)
+            self._ros_tokens.append(self._session().liveliness().declare_token(
+                self.layout.ros2.node_token(self._zid(), 0, self.name)))
+        self._ros_entities += 1
+        self._ros_tokens.append(self._session().liveliness().declare_token(
+            self.layout.ros2.endpoint_token(self._zid(), 0, self._ros_entities, kind, self.name, topic)))
+
+    def _zid(self) -> str:
+        return str(self._session().info.zid())
 
     def every(self, period_s: float, callback: Callable[[int], Any], *, wall: bool = False) -> Timer:
         """Call ``callback(now_ns)`` every ``period_s`` of the node's clock (or of wall time)."""
@@ -306,6 +339,8 @@ class Node:
             self._handler_error("on_stop", exc)
         self._publish_diagnostics()
         token.undeclare()
+        for t in reversed(self._ros_tokens):
+            t.undeclare()
         return self._exit_code
 
     def _on_signal(self, signum, frame) -> None:

@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="one parameter (repeatable, YAML value)")
     parser.add_argument("--robot", default="mm0", help="robot name: keys mmpc/<robot>/... (default mm0)")
     parser.add_argument("--timing", choices=["realtime", "lockstep"], default="realtime")
+    parser.add_argument("--wire", choices=["mmpc", "ros2"], default="mmpc",
+                        help="key layout: mmpc (mmpc/<robot>/<name>) or ros2 (rmw_zenoh's; default mmpc)")
+    parser.add_argument("--ros-domain-id", type=int, default=0, help="ROS_DOMAIN_ID of the ros2 wire (default 0)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scenario-json", metavar="JSON", help="the resolved scenario (used by mmpc launch)")
     parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to (repeatable)")
@@ -73,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     zenoh_params = session_params_from_args(ZenohParams(), connect=args.connect, listen=args.listen,
                                             config_file=args.zenoh_config)
     ctx = NodeContext(instance=args.name or spec.kind, kind=spec.kind, robot=args.robot, timing=args.timing,
-                      seed=args.seed, scenario=_json(args.scenario_json, "--scenario-json"), zenoh=zenoh_params)
+                      seed=args.seed, wire=args.wire, domain_id=args.ros_domain_id, scenario=_json(args.scenario_json, "--scenario-json"), zenoh=zenoh_params)
     if args.poll_s is not None:
         ctx.poll_s = args.poll_s
     if args.diagnostics_period_s is not None:

@@ -6,6 +6,13 @@ a subscription whose samples wait in a zenoh channel (FIFO or ring) until the ow
 them with :meth:`Inbox.try_recv` in its own loop; every sample is checked by a
 :class:`~mmpc.runtime.inputs.TopicChecker` (counted and dropped when bad).
 
+Two key layouts (``mmpc.msgs.layout``): ``mmpc`` (``mmpc/<robot>/<name>``, the type in the
+encoding, latched topics answered by a queryable) and ``ros2`` (rmw_zenoh's keys, no
+encoding, latched topics through zenoh's AdvancedPublisher with a cache of one sample and
+an AdvancedSubscriber that asks late-joining publishers for it, as rmw_zenoh does for
+transient-local durability). The liveliness tokens of the ROS 2 graph are the node's
+(``mmpc.runtime.node``).
+
 Waking up: an Inbox given a ``wake`` event also declares a second subscriber on its key whose
 callback only sets that ``threading.Event`` (it never calls zenoh, as zenoh requires, and
 never touches the data), so the owner's loop can sleep on the event instead of polling.
@@ -18,9 +25,11 @@ import time
 from typing import Any, Callable, Literal
 
 import zenoh
+import zenoh.ext
 
 from mmpc.errors import MessageError
 from mmpc.msgs import codec
+from mmpc.msgs.layout import Layout
 from mmpc.msgs.topics import Topic, topic as lookup_topic
 from mmpc.runtime.inputs import Received, Rejection, TopicChecker
 
@@ -43,6 +52,11 @@ Overflow = Literal["drop_oldest", "block"]
 #: For the control path: the plant's joint states, the estimator's snapshot, the command.
 HAND_OFF_S = 5e-4
 
+#: Heartbeat period of a transient-local AdvancedPublisher (sporadic: only after a change),
+#: s; a subscriber that missed the last sample asks the cache for it (rmw_zenoh: the same
+#: ``sample_miss_detection`` with ``HeartbeatSporadic`` for reliable transient-local).
+LATCHED_HEARTBEAT_S = 1.0
+
 
 def as_topic(t: str | Topic) -> Topic:
     return t if isinstance(t, Topic) else lookup_topic(t)
@@ -51,20 +65,28 @@ def as_topic(t: str | Topic) -> Topic:
 class Outbox:
     """A publisher of one topic of the table (type, encoding and QoS from the table)."""
 
-    def __init__(self, session: zenoh.Session, topic: str | Topic, robot: str) -> None:
+    def __init__(self, session: zenoh.Session, topic: str | Topic, robot: str, layout: Layout | None = None) -> None:
         self.topic = as_topic(topic)
-        self.key = self.topic.key(robot)
-        self.encoding = codec.encoding_for(self.topic.type)
+        self.layout = layout or Layout("mmpc", robot)
+        self.key = self.layout.key(self.topic)
+        self.encoding = self.layout.encoding(self.topic)  # None on the ros2 wire
         self.gid = os.urandom(codec.GID_SIZE)
         self.sequence_number = 0  # of the last sample put
         self.last: tuple[bytes, bytes] | None = None  # (payload, attachment) of the last sample
-        self._pub = session.declare_publisher(
-            self.key, encoding=zenoh.Encoding(self.encoding),
-            congestion_control=_CONGESTION[self.topic.congestion], priority=_PRIORITY[self.topic.priority],
-            express=self.topic.express, reliability=zenoh.Reliability.RELIABLE)
+        qos = dict(congestion_control=_CONGESTION[self.topic.congestion], priority=_PRIORITY[self.topic.priority],
+                   express=self.topic.express, reliability=zenoh.Reliability.RELIABLE)
+        if self.encoding is not None:
+            qos["encoding"] = zenoh.Encoding(self.encoding)
         self._queryable = None
-        if self.topic.latched:
-            self._queryable = session.declare_queryable(self.key, zenoh.handlers.FifoChannel(64), complete=True)
+        if self.topic.latched and self.layout.is_ros2:  # transient local: the cache answers late joiners
+            self._pub = zenoh.ext.declare_advanced_publisher(
+                session, self.key, cache=zenoh.ext.CacheConfig(1), publisher_detection=True,
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=LATCHED_HEARTBEAT_S),
+                **qos)
+        else:
+            self._pub = session.declare_publisher(self.key, **qos)
+            if self.topic.latched:
+                self._queryable = session.declare_queryable(self.key, zenoh.handlers.FifoChannel(64), complete=True)
 
     def put(self, msg: Any, *, hand_off: bool = False) -> codec.Attachment:
         """Encode and publish ``msg`` (its type must be the topic's); returns the attachment sent.
@@ -108,7 +130,8 @@ class Outbox:
         while (query := self._queryable.try_recv()) is not None:
             with query:
                 if self.last is not None:
-                    query.reply(self.key, self.last[0], encoding=zenoh.Encoding(self.encoding), attachment=self.last[1])
+                    query.reply(self.key, self.last[0], encoding=zenoh.Encoding(self.encoding) if self.encoding else None,
+                                attachment=self.last[1])
             n += 1
         return n
 
@@ -133,26 +156,33 @@ class Inbox:
                  overflow: Overflow = "drop_oldest", check_stamps: bool = True,
                  on_reject: Callable[[Rejection], None] | None = None,
                  wake: threading.Event | None = None, max_future_s: float | None = None,
-                 now_ns: Callable[[], int | None] | None = None) -> None:
+                 now_ns: Callable[[], int | None] | None = None, layout: Layout | None = None) -> None:
         if depth < 1:
             raise ValueError(f"depth must be >= 1, got {depth}")
         if overflow not in ("drop_oldest", "block"):
             raise ValueError(f"overflow must be 'drop_oldest' or 'block', got {overflow!r}")
         self.topic = as_topic(topic)
-        self.key = self.topic.key(robot)
+        self.layout = layout or Layout("mmpc", robot)
+        self.key = self.layout.key(self.topic)
         self.depth, self.overflow = depth, overflow
         self.checker = TopicChecker(self.topic.name, self.topic.type, check_stamps=check_stamps,
-                                    max_future_s=max_future_s, now_ns=now_ns)
+                                    max_future_s=max_future_s, now_ns=now_ns, typed_key=self.layout.is_ros2)
         self.on_reject = on_reject
         channel = zenoh.handlers.FifoChannel(depth) if overflow == "block" else zenoh.handlers.RingChannel(depth)
-        self._sub = session.declare_subscriber(self.key, channel)
+        self._replies = None
+        self._replies_until = 0.0
+        if self.topic.latched and self.layout.is_ros2:  # transient local: history from each publisher's cache
+            self._sub = zenoh.ext.declare_advanced_subscriber(
+                session, self.key, channel, subscriber_detection=True,
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+                recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True))
+        else:
+            self._sub = session.declare_subscriber(self.key, channel)
         self.wake = wake
         self._bell = None
         if wake is not None:  # declared after the channel: zenoh delivers to it first
             self._bell = session.declare_subscriber(self.key, zenoh.handlers.Callback(lambda _sample: wake.set()))
-        self._replies = None
-        self._replies_until = 0.0
-        if self.topic.latched:  # ask the publisher for its last sample
+        if self.topic.latched and not self.layout.is_ros2:  # ask the publisher for its last sample
             self._replies = session.get(self.key, zenoh.handlers.FifoChannel(16), timeout=5.0)
             self._replies_until = time.monotonic() + 6.0
 
