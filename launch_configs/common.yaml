@@ -64,3 +64,6 @@ nodes:
       manipulability_min: *eps_manipulability
       noise: *sensor_noise
       stop_after_s: 180.0   # simulated time limit of a run (the issue's 180 s)
+  viewer:                   # the live view in Foxglove (ws://127.0.0.1:8765): --set nodes.viewer.enabled=true
+    enabled: false
+    params: {host: 127.0.0.1, port: 8765}

@@ -29,6 +29,8 @@ NODES: dict[str, NodeSpec] = {spec.kind: spec for spec in [
              "the NMPC in the loop"),
     NodeSpec("logger", "mmpc.logger.node:LoggerNode", "mmpc.logger.params:LoggerParams",
              "MCAP recorder of every topic"),
+    NodeSpec("viewer", "mmpc.viewer.node:ViewerNode", "mmpc.viewer.params:ViewerParams",
+             "the live stack on a Foxglove WebSocket (localhost)"),
     # test and benchmark nodes of the runtime
     NodeSpec("talker", "mmpc.runtime.testnodes:Talker", "mmpc.runtime.testnodes:TalkerParams",
              "publishes numbered Commands on bench/ping (tests, benchmarks)"),

@@ -1,0 +1,1 @@
+"""Live view: the running stack served to Foxglove over its WebSocket protocol."""
