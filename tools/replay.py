@@ -39,7 +39,8 @@ from pathlib import Path
 
 from mmpc.errors import ConfigError, MmpcError
 from mmpc.logger.samples import RecordedSample, read_samples
-from mmpc.msgs import topics
+from mmpc.msgs import ros2, topics
+from mmpc.msgs.layout import Layout
 
 
 class ReplayError(MmpcError, ValueError):
@@ -132,15 +133,21 @@ class _Publishers:
             pub.put(s.payload, encoding=self._zenoh.Encoding(s.encoding), attachment=s.attachment)
 
     def _declare(self, key: str):
-        row = None
+        row, layout = None, None
         if not self.keep_order:
-            try:
-                robot, name = topics.split_key(key)
-                row = topics.topic(name)
-            except (ValueError, ConfigError):
-                row = None
+            parsed = ros2.parse_key(key)  # a ROS 2 wire key: the same wire again (AdvancedPublisher if latched)
+            if parsed is not None and parsed.name in topics.TOPICS and ros2.Ros2Wire(parsed.robot, parsed.domain_id).key(
+                    topics.TOPICS[parsed.name]) == key:
+                robot, row = parsed.robot, topics.TOPICS[parsed.name]
+                layout = Layout("ros2", robot, parsed.domain_id)
+            else:
+                try:
+                    robot, name = topics.split_key(key)
+                    row = topics.topic(name)
+                except (ValueError, ConfigError):
+                    row = None
         if row is not None:
-            return None, self._Outbox(self.session, row, robot)
+            return None, self._Outbox(self.session, row, robot, layout)
         z = self._zenoh
         return self.session.declare_publisher(key, congestion_control=z.CongestionControl.BLOCK,
                                               priority=z.Priority.DATA, express=False), None
