@@ -138,3 +138,53 @@ def test_a_ros2_client_sees_the_running_stack_and_drives_it(tmp_path):
     assert all(ch.schema_id in summary.schemas for ch in chans.values())
     assert yaml.safe_load(chans["/tf_static"].metadata["offered_qos_profiles"])[0]["durability"] == "transient_local"
     assert json.loads(loss["stray"]) == {}
+
+
+def test_launch_file_wire_settings_are_validated():
+    from mmpc.errors import ConfigError
+    from mmpc.runtime.launch_file import load_launch_file
+
+    plan = load_launch_file(LAUNCH_DIR / "default.yaml", {"wire": "ros2", "ros_domain_id": 9})
+    assert (plan.spec.wire, plan.spec.ros_domain_id) == ("ros2", 9)
+    assert load_launch_file(LAUNCH_DIR / "default.yaml").spec.wire == "mmpc"  # the default
+    with pytest.raises(ConfigError, match="ros_domain_id"):
+        load_launch_file(LAUNCH_DIR / "default.yaml", {"ros_domain_id": 233})
+    with pytest.raises(ConfigError, match="wire"):
+        load_launch_file(LAUNCH_DIR / "default.yaml", {"wire": "dds"})
+    with pytest.raises(ConfigError, match="security"):  # the ACL knows mmpc keys only
+        load_launch_file(LAUNCH_DIR / "multihost" / "robot.yaml", {"wire": "ros2"})
+
+
+def test_nodes_on_the_ros2_wire_declare_rmw_zenoh_tokens(zenoh_router, robot_name):
+    """A node in this process on the ros2 wire: its tokens, as a liveliness get sees them."""
+    import threading
+    import time
+
+    from mmpc.runtime.node import NodeContext
+    from mmpc.runtime.session import ZenohParams, open_session
+    from mmpc.runtime.testnodes import Echo, EchoParams
+
+    ctx = NodeContext(instance="echo", kind="echo", robot=robot_name, wire="ros2", domain_id=4,
+                      zenoh=ZenohParams(connect=[zenoh_router.endpoint]))
+    node = Echo(EchoParams(), ctx)
+    thread = threading.Thread(target=node.run, daemon=True)
+    thread.start()
+    session = open_session(ZenohParams(connect=[zenoh_router.endpoint]))
+    try:
+        deadline, tokens = time.monotonic() + 20, set()
+        while time.monotonic() < deadline and not any("/MS/" in t for t in tokens):
+            tokens = {str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/4/**", timeout=1.0) if r.ok}
+            time.sleep(0.1)
+        zid = str(node.session.info.zid())
+        wire = ros2.Ros2Wire(robot_name, 4)
+        expected = {wire.node_token(zid, 0, "echo")}
+        expected |= {wire.endpoint_token(zid, 0, i + 1, ros2.ENTITY_PUBLISHER, "echo", topics.topic(t))
+                     for i, t in enumerate(["events", "diagnostics"])}
+        assert expected <= tokens, sorted(tokens)
+        subs = [t for t in tokens if f"/MS/%/%{robot_name}/echo/%{robot_name}%bench%ping/" in t]
+        assert len(subs) == 1 and subs[0].endswith("/::2,:,:,:,,")
+    finally:
+        node.request_stop()
+        thread.join(10)
+        session.close()
+    assert not thread.is_alive()

@@ -76,7 +76,9 @@ def graph_text(plan: LaunchPlan) -> str:
         lines.append(f"  {n.name:<{width}}  type {n.kind}, {'required' if e.required else 'optional'}, "
                      f"restart {policy}{after}")
     kinds = {n.kind for n in plan.nodes}
-    lines.append(f"topics (keys mmpc/{s.robot}/<name>; * = a node of this graph):")
+    keys = (f"keys mmpc/{s.robot}/<name>" if s.wire == "mmpc" else
+            f"wire ros2: keys {s.ros_domain_id}/{s.robot}/<name>/<type>/<hash>, ROS 2 topics /{s.robot}/<name>")
+    lines.append(f"topics ({keys}; * = a node of this graph):")
     width = max(len(t.name) for t in topics.TOPICS.values()) + 1
     for t in topics.TOPICS.values():
         everyone = t.publisher in ("any", "every node")
