@@ -154,3 +154,20 @@ def test_the_recorded_launch_config_holds_every_included_file():
     headers = [line for line in text.splitlines() if line.startswith("# --- ")]
     assert [h.rsplit("/", 1)[-1] for h in headers] == ["common.yaml", "scenario_1.yaml", "default.yaml"]
     assert (LAUNCH_DIR / "common.yaml").read_text() in text
+
+
+def test_stray_samples_are_reported_on_diagnostics_and_not_written(start_node, test_session, tmp_path):
+    path = tmp_path / "stray.mcap"
+    test_session.subscribe("diagnostics")
+    logger = start_node("logger", params={"out": str(path)})
+    test_session.publish("cmd", codec.new("mmpc_msgs/msg/Command"))
+    test_session.publish_raw("cmd", b"not cdr", encoding="text/plain")  # would need a schema-less channel
+    found = test_session.wait_for_diagnostics(
+        lambda st: st.name == "logger: recording" and diagnostics_values(st).get("stray /cmd type_mismatch") == "1", 20)
+    assert found.level == 1  # WARN
+    assert logger.stop() == 0
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert all(ch.schema_id in summary.schemas for ch in summary.channels.values())
+    cmd = [c for c in summary.channels.values() if c.topic == "/cmd"]
+    assert len(cmd) == 1 and summary.statistics.channel_message_counts[cmd[0].id] == 1
