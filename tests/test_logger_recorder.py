@@ -181,15 +181,21 @@ def test_samples_without_a_schema_are_counted_not_written(tmp_path):
         rec.record("mmpc/mm0/events", codec.encoding_for("std_msgs/msg/Int32"), None, b"\x00\x01\x00\x00\x01\x00\x00\x00", 8)
         assert rec.stray == {"/custom/thing unknown_type": 1, "/raw no_type": 1, "/events type_mismatch": 1}
         assert rec.messages == 1
+        # a stray sample is no gap in its publisher's sequence
+        att = lambda seq: codec.Attachment(seq, seq, b"s" * 16).to_bytes()  # noqa: E731
+        rec.record("mmpc/mm0/events", codec.encoding_for("std_msgs/msg/String"), att(1), events, 9)
+        rec.record("mmpc/mm0/events", "text/plain", att(2), b"stray", 10)
+        rec.record("mmpc/mm0/events", codec.encoding_for("std_msgs/msg/String"), att(3), events, 11)
+        assert [(s.received, s.lost) for s in rec.loss()] == [(3, 0)] and rec.messages == 3
     got = list(smp.read_samples(tmp_path / "u.mcap"))
     assert [(s.topic, s.key, s.encoding, s.payload) for s in got] == [
-        ("/events", "mmpc/mm0/events", "application/cdr;std_msgs/msg/String", events)]
+        ("/events", "mmpc/mm0/events", "application/cdr;std_msgs/msg/String", events)] * 3
     with open(tmp_path / "u.mcap", "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         final = [m for m in reader.iter_metadata() if m.name == "mmpc.loss"][-1].metadata
     assert [ch.topic for ch in summary.channels.values()] == ["/events"]
-    assert json.loads(final["stray"]) == {"/custom/thing unknown_type": 1, "/events type_mismatch": 1, "/raw no_type": 1}
+    assert json.loads(final["stray"]) == {"/custom/thing unknown_type": 1, "/events type_mismatch": 2, "/raw no_type": 1}
 
 
 def test_ros2_wire_samples_without_encoding_take_the_type_from_the_key(tmp_path):

@@ -232,6 +232,12 @@ class McapRecorder:
         if kind is None:  # parsed once per (key, encoding)
             kind = self._kinds[(key, encoding)] = (smp.ros_topic(key), smp.type_of(key, encoding))
         topic, sample_type = kind
+        if att is not None:  # loss is counted on what arrived, written or not (a stray is no gap)
+            stream = self._streams.get((key, att.gid))
+            if stream is None:
+                stream = self._streams[(key, att.gid)] = StreamLoss(key, topic, att.gid.hex())
+            stream.update(att.sequence_number)
+            self._loss_dirty = True
         channel = self._channels.get(topic)
         if channel is None:
             channel = self._register_channel(topic, key, encoding)
@@ -248,12 +254,6 @@ class McapRecorder:
             index = self._register_stream(topic, key, encoding, gid, seq_high, mode)
             if index is None:
                 return
-        if att is not None:
-            stream = self._streams.get((key, att.gid))
-            if stream is None:
-                stream = self._streams[(key, att.gid)] = StreamLoss(key, topic, att.gid.hex())
-            stream.update(att.sequence_number)
-            self._loss_dirty = True
         # strictly increasing log times: every reader then gives the arrival order
         log_time_ns = max(log_time_ns, self._last_log_time_ns + 1)
         self._last_log_time_ns = log_time_ns
