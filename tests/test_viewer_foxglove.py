@@ -113,10 +113,14 @@ def test_bridge_routes_by_key_and_keeps_latched():
 
 def test_a_foxglove_client_receives_and_decodes_tf_and_robot_state(start_node, test_session):
     port = free_port()
-    start_node("viewer", params={"port": port})
     rng = np.random.default_rng(5)
     latched = random_message("tf2_msgs/msg/TFMessage", rng)
-    test_session.publish("tf_static", latched)  # before the client connects: sent again on subscribe
+    test_session.publish("tf_static", latched)  # before the viewer starts: it asks with a get
+    viewer = start_node("viewer", params={"port": port}, wait=False)
+    deadline = time.monotonic() + 60
+    while not test_session.node_alive("viewer", timeout_s=0.2):  # answer its get meanwhile
+        assert viewer.alive() and time.monotonic() < deadline, viewer.output()
+        test_session.outbox("tf_static").serve_queries()
     sent = {"/tf": [], "/robot_state": []}
 
     def publish_some():

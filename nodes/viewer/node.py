@@ -5,8 +5,9 @@
 
 Subscribes to every key of the robot (as the logger does, on either wire) and passes each
 sample through unchanged to a Foxglove channel (``mmpc.viewer.core``): CDR payloads with
-their ``ros2msg`` schemas. A client that subscribes to a latched topic later gets its last
-sample at once. Binds to 127.0.0.1 unless ``host`` says otherwise. Off by default in the
+their ``ros2msg`` schemas. Like the logger it fetches the latched samples published before
+it started (a ``get``; on the ros2 wire an AdvancedSubscriber with history per latched
+topic), and a client that subscribes to a latched topic later gets its last sample at once. Binds to 127.0.0.1 unless ``host`` says otherwise. Off by default in the
 launch files (``nodes.viewer.enabled: false`` in ``common.yaml``).
 
 Diagnostics ``<instance>: view``: clients, channels, forwarded and skipped samples.
@@ -16,7 +17,9 @@ from __future__ import annotations
 import threading
 
 import zenoh
+import zenoh.ext
 
+from mmpc.msgs import topics
 from mmpc.runtime import diagnostics as diag
 from mmpc.runtime.node import Node
 from mmpc.viewer.core import CDR, ROS2MSG, Bridge, ChannelSpec
@@ -50,7 +53,7 @@ class ViewerNode(Node):
 
         p: ViewerParams = self.params
         self.bridge = Bridge()
-        self._lock = threading.Lock()  # the foxglove listener thread reads channels and latched samples
+        self._lock = threading.Lock()  # shared with the foxglove listener thread: _resend, subscriptions
         self._channels: dict[str, object] = {}
         self._resend: set[str] = set()  # latched topics a client just subscribed to
         self.forwarded = 0
@@ -60,7 +63,17 @@ class ViewerNode(Node):
         self.server = foxglove.start_server(name=f"mmpc {self.robot}", host=p.host, port=p.port,
                                             context=self._context, server_listener=_Listener(self),
                                             supported_encodings=[CDR])
-        self._sub = self.session.declare_subscriber(self.layout.prefix(), zenoh.handlers.RingChannel(p.depth))
+        prefix = self.layout.prefix()
+        self._sub = self.session.declare_subscriber(prefix, zenoh.handlers.RingChannel(p.depth))
+        self._latched = None  # mmpc wire: the replies of one get
+        self._history: list = []  # ros2 wire: one AdvancedSubscriber a latched topic
+        if self.layout.is_ros2:
+            self._history = [zenoh.ext.declare_advanced_subscriber(
+                self.session, self.layout.key(t), zenoh.handlers.FifoChannel(16),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1), subscriber_detection=True)
+                for t in topics.TOPICS.values() if t.latched]
+        else:
+            self._latched = self.session.get(prefix, zenoh.handlers.FifoChannel(64), timeout=5.0)
         self.every(self.ctx.diagnostics_period_s, self._report, wall=True)
 
     def on_start(self) -> None:
@@ -71,16 +84,17 @@ class ViewerNode(Node):
         n = 0
         while n < self.params.batch and (sample := self._sub.try_recv()) is not None:
             n += 1
-            if sample.kind != _PUT:
-                continue
-            payload = sample.payload.to_bytes()
-            routed = self.bridge.route(str(sample.key_expr), str(sample.encoding), payload)
-            if routed is None:
-                continue
-            spec, new = routed
-            channel = self._channels[spec.topic] if not new else self._open(spec)
-            channel.log(payload)
-            self.forwarded += 1
+            self._forward(sample)
+        for sub in self._history:
+            while (sample := sub.try_recv()) is not None:
+                self._forward(sample)
+        if self._latched is not None:
+            try:
+                while (reply := self._latched.try_recv()) is not None:
+                    if reply.ok is not None:
+                        self._forward(reply.ok)
+            except Exception:  # the query is over
+                self._latched = None
         if self._resend:
             with self._lock:
                 topics_, self._resend = self._resend, set()
@@ -89,6 +103,18 @@ class ViewerNode(Node):
                 if payload is not None and topic in self._channels:
                     self._channels[topic].log(payload)
         return super().spin_once() or n > 0
+
+    def _forward(self, sample: zenoh.Sample) -> None:
+        if sample.kind != _PUT:
+            return
+        payload = sample.payload.to_bytes()
+        routed = self.bridge.route(str(sample.key_expr), str(sample.encoding), payload)
+        if routed is None:
+            return
+        spec, new = routed
+        channel = self._channels[spec.topic] if not new else self._open(spec)
+        channel.log(payload)
+        self.forwarded += 1
 
     def _open(self, spec: ChannelSpec):
         schema = self._fg.Schema(name=spec.type_name, encoding=ROS2MSG, data=spec.schema.encode())
@@ -104,5 +130,7 @@ class ViewerNode(Node):
         self.report("view", diag.OK, f"{len(self._channels)} channels, {self.forwarded} samples forwarded", values)
 
     def on_stop(self) -> None:
+        for sub in self._history:
+            sub.undeclare()
         self._sub.undeclare()
         self.server.stop()
