@@ -3,6 +3,7 @@ byte for byte, in the same order."""
 from __future__ import annotations
 
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -166,3 +167,40 @@ def test_replay_loops_and_delivers_exact_samples_in_process(tmp_path):
         session.close()
     assert stats.published == 3 * len(expected) and stats.loops >= 3
     assert got == expected * 3  # each pass identical to the recording (attachments included)
+
+
+def test_a_ros2_wire_log_replays_on_the_ros2_wire(test_session, zenoh_router, tmp_path):
+    """Recorded from rmw_zenoh-style keys (no encoding), replayed on the same keys, byte for byte."""
+    import zenoh
+
+    from mmpc.msgs.layout import Layout
+
+    rng = np.random.default_rng(15)
+    layout = Layout("ros2", test_session.robot, 3)
+    src = tmp_path / "ros2.mcap"
+    expected = []
+    with McapRecorder(src) as rec:
+        t_ns = 1_000_000_000
+        for k in range(3):
+            for t in topics.TOPICS.values():
+                payload = codec.encode(random_message(t.type, rng))
+                att = codec.Attachment(k + 1, t_ns, t.name.encode().ljust(16, b"_")[:16]).to_bytes()
+                rec.record(layout.key(t), "zenoh/bytes", att, payload, t_ns)
+                expected.append((layout.key(t), "zenoh/bytes", att, payload))
+                t_ns += 1_000_000
+        assert rec.stray == {}
+    sub = test_session.session.declare_subscriber(layout.prefix(), zenoh.handlers.FifoChannel(10_000))
+    try:
+        _run_replay(zenoh_router.endpoint, src, "--max")
+        got, deadline = [], time.monotonic() + 20
+        while len(got) < len(expected) and time.monotonic() < deadline:
+            s = sub.try_recv()
+            if s is None:
+                time.sleep(0.01)
+                continue
+            got.append((str(s.key_expr), str(s.encoding), s.attachment.to_bytes(), s.payload.to_bytes()))
+    finally:
+        sub.undeclare()
+    for key in {e[0] for e in expected}:  # per publisher (one a key here): exactly the recording
+        assert [g for g in got if g[0] == key] == [e for e in expected if e[0] == key], key
+    assert len(got) == len(expected)
