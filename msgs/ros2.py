@@ -26,7 +26,7 @@ from typing import Literal
 
 from mmpc.errors import ConfigError
 from mmpc.msgs import codec
-from mmpc.msgs.topics import DEFAULT_ROBOT, TOPICS, Topic, check_robot_name
+from mmpc.msgs.topics import DEFAULT_ROBOT, Topic, check_robot_name
 
 #: Prefix of every rmw_zenoh liveliness token (a hermetic chunk: ``**`` never matches it).
 ADMIN_SPACE = "@ros2_lv"
@@ -238,8 +238,3 @@ def parse_key(key: str) -> Ros2Key | None:
     if typename is None or not all(parts[1:-2]):
         return None
     return Ros2Key(int(parts[0]), parts[1], "/".join(parts[2:-2]), typename, parts[-1])
-
-
-def table_key_index(wire: Ros2Wire) -> dict[str, Topic]:
-    """ROS 2 key -> table topic, for every topic of the table."""
-    return {wire.key(t): t for t in TOPICS.values()}
