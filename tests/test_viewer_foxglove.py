@@ -117,10 +117,12 @@ def test_a_foxglove_client_receives_and_decodes_tf_and_robot_state(start_node, t
     latched = random_message("tf2_msgs/msg/TFMessage", rng)
     test_session.publish("tf_static", latched)  # before the viewer starts: it asks with a get
     viewer = start_node("viewer", params={"port": port}, wait=False)
-    deadline = time.monotonic() + 60
-    while not test_session.node_alive("viewer", timeout_s=0.2):  # answer its get meanwhile
+    deadline, answered = time.monotonic() + 60, 0
+    while not answered:  # answer its get (it may arrive after its liveliness token is seen)
         assert viewer.alive() and time.monotonic() < deadline, viewer.output()
-        test_session.outbox("tf_static").serve_queries()
+        answered = test_session.outbox("tf_static").serve_queries()
+        time.sleep(0.02)
+    viewer.wait_ready(test_session, 60)
     sent = {"/tf": [], "/robot_state": []}
 
     def publish_some():
