@@ -51,16 +51,16 @@ def test_every_type_reads_back_identically(start_node, test_session, tmp_path):
     wait_recorded(test_session, len(sent))
     assert logger.stop() == 0
     gids = {out.gid.hex() for out in test_session._outboxes.values()}
+    ours = _streams_of(path, gids)  # the logger also records its own events and diagnostics
 
-    def ours(channel_metadata):  # the logger also records its own events and diagnostics
-        return channel_metadata[smp.META_GID] in gids
-
-    with AnyReader([path]) as reader:
-        conns = [c for c in reader.connections if ours(dict(_channel_meta(path, c.id)))]
-        got_rb = [(c.topic, bytes(raw), plain(reader.deserialize(raw, c.msgtype))) for c, _, raw in reader.messages(conns)]
+    with AnyReader([path]) as reader:  # rosbags gives no sequence: keep the samples we sent
+        sent_payloads = {(t, p) for t, p, _ in sent}
+        got_rb = [(c.topic, bytes(raw), plain(reader.deserialize(raw, c.msgtype))) for c, _, raw in reader.messages()
+                  if (c.topic, bytes(raw)) in sent_payloads]
     with open(path, "rb") as f:
         got_mc = [(ch.topic, bytes(m.data), plain(dec)) for _, ch, m, dec in
-                  make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages() if ours(ch.metadata)]
+                  make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
+                  if (ch.topic, m.sequence >> smp.SEQUENCE_LOW_BITS) in ours]
     # one publisher a topic: each topic's samples arrive in publication order
     for got in (got_rb, got_mc):
         assert sorted(got, key=lambda x: x[0]) == sorted(sent, key=lambda x: x[0])
@@ -73,9 +73,10 @@ def test_every_type_reads_back_identically(start_node, test_session, tmp_path):
     assert meta["mmpc.urdf"][0]["text"] == urdf_sample[2]["data"]
 
 
-def _channel_meta(path, channel_id):
-    with open(path, "rb") as f:
-        return make_reader(f).get_summary().channels[channel_id].metadata
+def _streams_of(path, gids):
+    """(topic, stream index) of every stream of the file from one of these publishers."""
+    return {(m["topic"], int(m["index"])) for m in file_metadata(path).get(smp.META_STREAM, [])
+            if m[smp.META_GID] in gids}
 
 
 def test_sequence_gaps_are_counted_on_diagnostics_and_in_the_file(start_node, test_session, tmp_path):
@@ -153,3 +154,20 @@ def test_the_recorded_launch_config_holds_every_included_file():
     headers = [line for line in text.splitlines() if line.startswith("# --- ")]
     assert [h.rsplit("/", 1)[-1] for h in headers] == ["common.yaml", "scenario_1.yaml", "default.yaml"]
     assert (LAUNCH_DIR / "common.yaml").read_text() in text
+
+
+def test_stray_samples_are_reported_on_diagnostics_and_not_written(start_node, test_session, tmp_path):
+    path = tmp_path / "stray.mcap"
+    test_session.subscribe("diagnostics")
+    logger = start_node("logger", params={"out": str(path)})
+    test_session.publish("cmd", codec.new("mmpc_msgs/msg/Command"))
+    test_session.publish_raw("cmd", b"not cdr", encoding="text/plain")  # would need a schema-less channel
+    found = test_session.wait_for_diagnostics(
+        lambda st: st.name == "logger: recording" and diagnostics_values(st).get("stray /cmd type_mismatch") == "1", 20)
+    assert found.level == 1  # WARN
+    assert logger.stop() == 0
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert all(ch.schema_id in summary.schemas for ch in summary.channels.values())
+    cmd = [c for c in summary.channels.values() if c.topic == "/cmd"]
+    assert len(cmd) == 1 and summary.statistics.channel_message_counts[cmd[0].id] == 1
