@@ -84,6 +84,13 @@ _ROWS = [
           "a new reference pose of ee_link in odom for the running planner (it starts from the "
           "scenario's); latched",
           subscribers=("planner", "logger"), latched=True),
+    Topic("obstacles", "visualization_msgs/msg/MarkerArray", "user / mmpc obstacles", "on change",
+          "a new obstacle set (one CUBE, SPHERE or CYLINDER marker each, ns = name, frame odom; the "
+          "whole set: it replaces the last, an empty array clears it; mmpc.msgs.obstacles); latched",
+          subscribers=("planner", "plant", "logger"), latched=True),
+    Topic("obstacles/active", "visualization_msgs/msg/MarkerArray", "planner", "at start + on change",
+          "the obstacle set the planner avoids (the launch file's, then each accepted `obstacles`), "
+          "for viewers; latched", subscribers=("logger", "viewers"), latched=True),
     Topic("cmd", "mmpc_msgs/msg/Command", "planner", "1/tau",
           "base twist and joint speeds for the next period, with the state stamp it answers",
           subscribers=("plant", "logger"), priority="interactive_high", express=True),

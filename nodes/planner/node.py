@@ -17,6 +17,11 @@ Declared in one place (``setup``):
   process frozen or starved mid-solve) is dropped, counted (``skipped.stale_after_solve``)
   and reported on the ``state`` status;
 - parameters: :class:`mmpc.planner.params.PlannerParams`.
+- obstacles: the NMPC avoids the params' set (the launch file's ``obstacles:``) from the start;
+  ``obstacles`` (latched MarkerArray, :mod:`mmpc.msgs.obstacles`) replaces it from the next
+  solve when well formed and clear of the robot's latest state, else it is refused (event
+  ``obstacles_rejected``, WARN on the ``: obstacles`` status) and the set in use kept; the set in
+  use is published, latched, on ``obstacles/active`` (at start and on each change; event ``obstacles``).
 
 When it acts (the same rule in both timings, on the stamps of the snapshots): on the first
 snapshot whose stamp is at or after the next control instant (instants every tau from the
@@ -37,8 +42,10 @@ import time
 
 import numpy as np
 
+from mmpc.errors import ConfigError, MessageError
+from mmpc.msgs import obstacles as obstacle_msgs
 from mmpc.planner import messages
-from mmpc.planner.core import PlannerCore, PlannerStep, Skipped, goal_from_params
+from mmpc.planner.core import PlannerCore, PlannerStep, Skipped, StateSnapshot, goal_from_params
 from mmpc.planner.params import PlannerParams
 from mmpc.runtime import diagnostics as diag
 from mmpc.runtime.inputs import Received
@@ -74,6 +81,7 @@ class PlannerNode(Node):
         self.reference_in = self.subscribe("reference", depth=16, on_message=self.on_reference)
         self.state_in = self.subscribe("robot_state", depth=64, on_message=self.on_state)
         self.every(p.tau_s, self.on_tick)
+        self._setup_obstacles(p)
         self._last_state_stamp_ns: int | None = None   # newest snapshot received
         self._first_state_stamp_ns: int | None = None  # the first one (the origin of `converged t=`)
         self._last_command_state_ns: int | None = None  # state stamp of the last command sent
@@ -105,6 +113,7 @@ class PlannerNode(Node):
         rx = self.state_in.latest() or rx  # act on the newest snapshot waiting
         snapshot = messages.snapshot_from_msg(rx.msg)
         self._last_state_stamp_ns = snapshot.stamp_ns
+        self._snapshot = snapshot
         if self._first_state_stamp_ns is None:
             self._first_state_stamp_ns = snapshot.stamp_ns
         out = self.core.command(snapshot, self.now_ns())  # assessed after the put
@@ -216,6 +225,39 @@ class PlannerNode(Node):
         """``report`` and publish at once even when the level did not change (each rejection is news)."""
         self.report(what, level, message, values)
         self._status_changed = True
+
+    # ------------------------------------------------------------------ obstacles
+    def _setup_obstacles(self, p: PlannerParams) -> None:
+        self.obstacles = p.obstacle_set
+        if self.obstacles:  # an Nmpc starts with none
+            self.core.controller.set_obstacles(self.obstacles)
+        self._snapshot: StateSnapshot | None = None  # the newest state: a new set must leave the robot room
+        self.out_obstacles = self.publish("obstacles/active")
+        self.obstacles_in = self.subscribe("obstacles", depth=4, on_message=self.on_obstacles)
+        self.report("obstacles", diag.OK, f"avoiding {obstacle_msgs.describe(self.obstacles)} (launch file)")
+
+    def on_start(self) -> None:
+        self.out_obstacles.put(obstacle_msgs.markers_msg(self.obstacles, self.now_ns() or 0))
+
+    def on_obstacles(self, rx: Received) -> None:
+        """A new obstacle set for the next solve, or a refusal that keeps the set in use."""
+        s = self._snapshot
+        try:
+            new = obstacle_msgs.accept_markers(rx.msg, variant=self.params.variant,
+                                               base_pose=None if s is None else s.base_pose,
+                                               q=None if s is None else s.q)
+            self.core.controller.set_obstacles(new)
+        except (MessageError, ConfigError) as exc:
+            reason = f"{exc}; still avoiding {obstacle_msgs.describe(self.obstacles)}"
+            self.log(f"{self.name}: obstacles refused: {reason}")
+            self.emit_event("obstacles_rejected", reason)
+            self._report_now("obstacles", diag.WARN, reason)
+            return
+        self.obstacles = new
+        self.out_obstacles.put(obstacle_msgs.markers_msg(new, self.now_ns() or 0))
+        self.log(f"{self.name}: obstacles now {obstacle_msgs.describe(new)}")
+        self.emit_event("obstacles", obstacle_msgs.describe(new))
+        self._report_now("obstacles", diag.OK, f"avoiding {obstacle_msgs.describe(new)} (from obstacles)")
 
 
 def _percentiles(name: str, values) -> dict[str, str]:

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from mmpc.errors import ConfigError
+from mmpc.model.obstacles import Obstacle, parse_obstacles
 from mmpc.model.variants import DEFAULT_VARIANT, check_variant
 from mmpc.nmpc.config import NmpcConfig
 
@@ -78,9 +80,12 @@ class PlannerParams:
     latency_extra_s: float = 0.002         # latency the planner cannot see, added to its measured
                                            # state-to-release time: the command's way to the plant and the
                                            # wait for the plant's next physics step (half of 1/240 s)
+    obstacles: tuple[dict[str, Any], ...] = ()  # the first obstacle set (mmpc.model.obstacles; a launch file's
+                                           # top-level `obstacles:`, handed here by the launcher); `obstacles` replaces it
 
     def __post_init__(self) -> None:
         check_variant(self.variant)
+        parse_obstacles(self.obstacles, source="planner param 'obstacles'")
         if not (math.isfinite(self.latency_extra_s) and 0.0 <= self.latency_extra_s < self.nmpc.tau_s):
             raise ConfigError(f"planner param 'latency_extra_s': expected >= 0 s and < tau_s, got {self.latency_extra_s!r}")
         if self.max_state_age_s is not None and not (math.isfinite(self.max_state_age_s) and self.max_state_age_s > 0):
@@ -91,6 +96,11 @@ class PlannerParams:
                 if not (math.isfinite(v) and lo[i] <= v <= hi[i]):
                     raise ConfigError(f"planner param 'goal.p_world_m[{i}]': {v!r} m is outside the end-effector box "
                                       f"[{lo[i]:g}, {hi[i]:g}] (nmpc.ee_box_lower_m / ee_box_upper_m)")
+
+    @property
+    def obstacle_set(self) -> tuple[Obstacle, ...]:
+        """``obstacles``, parsed."""
+        return parse_obstacles(self.obstacles, source="planner param 'obstacles'")
 
     @property
     def tau_s(self) -> float:

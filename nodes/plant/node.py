@@ -8,7 +8,11 @@ Declared in one place (``setup``):
   ``<instance>: constraints``) and ``events`` (``watchdog`` when it trips); in realtime the
   ``drives`` status carries ``state_to_command_arrival_us_p50/_p99``: the whole loop's latency,
   from a joint state's stamp to the arrival of the command answering it (wall clock);
-- subscribes ``cmd`` (pulled by the timing loop, never in a callback);
+- subscribes ``cmd`` (pulled by the timing loop, never in a callback) and ``obstacles`` (latched
+  MarkerArray, :mod:`mmpc.msgs.obstacles`; handled between physics steps): a well-formed set
+  clear of the robot's true configuration replaces the obstacle bodies
+  (``PlantSim.set_obstacles``), anything else is refused (event ``obstacles_rejected``, WARN
+  on the ``<instance>: obstacles`` status) and the bodies in place are kept;
 - parameters: :class:`mmpc.plant.params.PlantParams` (``mode`` and ``seed`` come from the
   launch file's ``timing`` and ``seed``).
 
@@ -28,7 +32,9 @@ import time
 
 import numpy as np
 
+from mmpc.errors import MessageError
 from mmpc.msgs import codec, topics
+from mmpc.msgs import obstacles as obstacle_msgs
 from mmpc.plant import wire
 from mmpc.plant.core import InitialState, Outputs, PlantSim
 from mmpc.plant.params import PlantParams
@@ -66,6 +72,7 @@ class PlantNode(Node):
         self.pub_base_truth = self.publish("ground_truth/base_pose")
         self.pub_ee_truth = self.publish("ground_truth/ee_pose")
         self.cmd_in = self.subscribe("cmd", depth=32)  # pulled by the timing loop
+        self.obstacles_in = self.subscribe("obstacles", depth=4, on_message=self.on_obstacles)  # between steps
         self._alive: set[str] = set()
         self._liveliness = None
         if self.lockstep and p.lockstep_wait_for:
@@ -158,6 +165,22 @@ class PlantNode(Node):
     def between_steps(self) -> None:
         self._refresh_status()
         self.spin_once()
+
+    def on_obstacles(self, rx) -> None:
+        """A new obstacle set: replaces the bodies if it is well formed and clear of the robot."""
+        try:
+            new = obstacle_msgs.accept_markers(rx.msg, variant=self.sim_params.variant,
+                                               base_pose=self.sim.base_pose, q=self.sim.arm_q)
+        except MessageError as exc:
+            self.log(f"{self.name}: obstacles refused: {exc}")
+            self.emit_event("obstacles_rejected", str(exc))
+            self.report("obstacles", diag.WARN, f"refused a set, kept the bodies in place: {exc}")
+            self._status_changed = True
+            return
+        self.sim.set_obstacles(new)
+        self.log(f"{self.name}: obstacles now {obstacle_msgs.describe(new)} (t={self.sim.t_ns * 1e-9:.3f}s)")
+        self.report("obstacles", diag.OK, f"{obstacle_msgs.describe(new)} (from obstacles)")
+        self._status_changed = True
 
     # ------------------------------------------------------------------ diagnostics
     def _refresh_status(self, force: bool = False) -> None:

@@ -17,10 +17,23 @@
         max_restarts: 2
       planner: {params_files: [planner_fast.yaml], required: true}
       viewer: {enabled: false}      # drop a node an included file declares
+    obstacles:                      # world frame; handed to every node whose schema has `obstacles`
+      - {name: table, kind: box, center_world_m: [1.0, 0.0, 0.35], size_m: [0.6, 1.2, 0.7], yaw_rad: 0.0}
+      - {name: pillar, kind: cylinder, center_world_m: [0.5, 1.0, 0.75], size_m: [0.1, 1.5]}  # r, height
+      - {name: ball, kind: sphere, center_world_m: [0.0, -1.0, 1.0], size_m: [0.2]}           # r
 
 Inline scenario: ``scenario: {initial_base_pose: [x, y, yaw], initial_q: [7 rad],
-reference_pose_zyx: [x, y, z, a, b, c]}`` (angles may be ``pi/2`` etc.). Nodes receive the
-resolved scenario as a mapping with plain floats and ``id`` (None when inline).
+reference_pose_zyx: [x, y, z, a, b, c]}`` (angles may be ``pi/2`` etc.), or ``scenario:
+{start_from: 1, reference_pose_zyx: [...]}``: the stored start of a scenario of the table with a
+goal of your own. Nodes receive the resolved scenario as a mapping with plain floats and ``id``
+(None when inline).
+
+Obstacles (``obstacles:``, :func:`mmpc.model.obstacles.parse_obstacles`; a list, replaced
+whole by a file that sets it again, ``[]`` clears it) are written once: the launcher hands the
+same list to the plant and the planner (every node type whose parameter schema has an
+``obstacles`` field), and refuses ``obstacles`` among a node's own parameters. The file is
+refused when an obstacle overlaps the robot at its start (its arm's covering spheres, its base's
+boxes: :mod:`mmpc.model.clearance`) or contains the goal position.
 
 A node's parameters apply in this order: its schema's defaults; then, for each launch file in
 merge order (included files first), that file's ``params_files`` and then its ``params``;
@@ -32,12 +45,14 @@ node's parameters against its type's schema from the registry.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 from mmpc import config
 from mmpc.errors import ConfigError
+from mmpc.model.obstacles import Obstacle, parse_obstacles
 from mmpc.msgs.topics import check_robot_name
 from mmpc.paths import LAUNCH_DIR
 from mmpc.runtime import registry
@@ -101,6 +116,7 @@ class LaunchFile:
     router: RouterEntry = field(default_factory=RouterEntry)
     shutdown: ShutdownEntry = field(default_factory=ShutdownEntry)
     security: SecurityEntry | None = None  # TLS + ACL (multi-host); None: plain TCP, 127.0.0.1 only
+    obstacles: list[dict[str, Any]] | None = None  # boxes, spheres, cylinders in the world (module doc)
 
 
 @dataclass
@@ -120,6 +136,7 @@ class LaunchPlan:
     nodes: list[PlannedNode]
     scenario: dict[str, Any] | None
     files: list[Path]  # the top file and every included file, in merge order
+    obstacles: tuple[Obstacle, ...] = ()  # the launch file's obstacles, validated (in every such node's params)
 
     @property
     def stop_events(self) -> list[str]:
@@ -162,11 +179,14 @@ def load_launch_file(path: str | Path, overrides: dict | None = None) -> LaunchP
         layers.append((Path("--set"), overrides))
     for source, data in layers:
         config.from_dict(LaunchFile, data, source=str(source), partial=True)
+        if data.get("obstacles") is not None:  # each file's own list, named by its file
+            parse_obstacles(data["obstacles"], source=f"{source}: obstacles")
     merged: dict = {}
     for _, data in layers:
         merged = config.deep_merge(merged, data)
     top = str(path.resolve())
     spec: LaunchFile = config.from_dict(LaunchFile, merged, source=top)
+    obstacles = parse_obstacles(spec.obstacles, source=f"{top}: obstacles")
     check = lambda cond, key, what: cond or _fail(top, key, what)  # noqa: E731
     try:
         check_robot_name(spec.robot)
@@ -185,11 +205,52 @@ def load_launch_file(path: str | Path, overrides: dict | None = None) -> LaunchP
             check(other in enabled and other != name, f"nodes.{name}.after", f"names of other enabled nodes (got '{other}')")
         check(entry.max_restarts >= 0, f"nodes.{name}.max_restarts", "an integer >= 0")
         check(entry.restart_backoff_s >= 0, f"nodes.{name}.restart_backoff_s", "a time >= 0 s")
-        params = _node_params(name, kind, entry, layers, path.resolve())
+        params = _node_params(name, kind, entry, layers, path.resolve(), obstacles)
         planned.append(PlannedNode(name, kind, params, entry))
     _check_after_cycles(top, enabled)
     scenario = resolve_scenario(spec.scenario, spec.scenario_table, top)
-    return LaunchPlan(path.resolve(), spec, planned, scenario, [p for p, _ in layers if str(p) != "--set"])
+    if obstacles:
+        _check_obstacles_leave_room(top, obstacles, planned, scenario)
+    return LaunchPlan(path.resolve(), spec, planned, scenario, [p for p, _ in layers if str(p) != "--set"],
+                      obstacles)
+
+
+def _check_obstacles_leave_room(top: str, obstacles: tuple[Obstacle, ...], planned: list[PlannedNode],
+                                scenario: dict[str, Any] | None) -> None:
+    """Refuse obstacles that overlap the robot at its start or contain the goal (mmpc.model.clearance).
+
+    The start is the plant's (the launch scenario's, else its params' pose and q, else its params'
+    Table 1 scenario), the goal the planner's (its params' goal, else the launch scenario's
+    reference, else its params' Table 1 scenario)."""
+    from mmpc.model.clearance import obstacle_set_problem
+    from mmpc.model.scenarios import load_scenarios
+
+    params = {n.kind: n.params for n in planned}
+    plant, planner = params.get("plant"), params.get("planner")
+    variant = (plant or planner or {}).get("variant") or (scenario or {}).get("robot_variant") or "paper"
+    sc = scenario or {}
+    start = goal = None
+    if "initial_base_pose" in sc and "initial_q" in sc:
+        start = (sc["initial_base_pose"], sc["initial_q"])
+    elif plant is not None and plant.get("initial_base_pose") is not None:
+        start = (plant["initial_base_pose"], plant["initial_q"])
+    elif plant is not None:
+        s = load_scenarios(variant=variant)[int(plant.get("scenario", 1))]
+        start = (s.initial_base_pose, s.initial_q)
+    if planner is not None and planner.get("goal") is not None:
+        goal = planner["goal"]["p_world_m"]
+    elif "reference_pose_zyx" in sc:
+        goal = sc["reference_pose_zyx"][:3]
+    elif planner is not None:
+        goal = load_scenarios(variant=variant)[int(planner.get("scenario", 1))].p_ref
+    if start is not None:
+        problem = obstacle_set_problem(obstacles, variant, base_pose=start[0], q=start[1], where="the robot's start")
+        if problem:
+            raise ConfigError(f"{top}: key 'obstacles': {problem}")
+    if goal is not None:
+        problem = obstacle_set_problem(obstacles, variant, p_world_goal=goal)
+        if problem:
+            raise ConfigError(f"{top}: key 'obstacles': {problem}")
 
 
 def _fail(source: str, key: str, expected: str):
@@ -200,7 +261,8 @@ def _valid_instance(name: str) -> bool:
     return bool(name) and all(c.isalnum() or c in "_-" for c in name)
 
 
-def _node_params(name: str, kind: str, entry: NodeEntry, layers: list[tuple[Path, dict]], top: Path) -> dict:
+def _node_params(name: str, kind: str, entry: NodeEntry, layers: list[tuple[Path, dict]], top: Path,
+                 obstacles: tuple[Obstacle, ...] = ()) -> dict:
     cls = registry.params_class(kind)
     prefix = f"nodes.{name}.params."
     param_layers: list[tuple[str, dict, str]] = []
@@ -214,7 +276,12 @@ def _node_params(name: str, kind: str, entry: NodeEntry, layers: list[tuple[Path
     merged: dict = {}
     for source, data, pre in param_layers:
         config.from_dict(cls, data, source=source, prefix=pre, partial=True)
+        if "obstacles" in data:
+            raise ConfigError(f"{source}: key '{pre}obstacles': write obstacles once, in the launch file's "
+                              "top-level 'obstacles:' section (the launcher hands them to every node that uses them)")
         merged = config.deep_merge(merged, data)
+    if any(f.name == "obstacles" for f in dataclasses.fields(cls)):  # one source: the launch file's list
+        merged["obstacles"] = [o.as_dict() for o in obstacles]
     params = config.from_dict(cls, merged, source=str(top), prefix=prefix)
     return config.to_dict(params)
 
@@ -277,8 +344,21 @@ def resolve_scenario(value: int | dict | None, table: str | None, source: str) -
         return out
     out: dict[str, Any] = {"id": None, "robot_variant": value.get("robot_variant")}
     for k in value:
-        if k not in _SCENARIO_FIELDS and k != "robot_variant":
-            raise ConfigError(f"{source}: unknown key 'scenario.{k}' (expected one of: {', '.join(_SCENARIO_FIELDS)}, robot_variant)")
+        if k not in _SCENARIO_FIELDS and k not in ("robot_variant", "start_from"):
+            raise ConfigError(f"{source}: unknown key 'scenario.{k}' "
+                              f"(expected one of: {', '.join(_SCENARIO_FIELDS)}, robot_variant, start_from)")
+    if "start_from" in value:  # a stored start of the table, a goal of the file's own
+        start_from = value["start_from"]
+        if not isinstance(start_from, int) or isinstance(start_from, bool):
+            _fail(source, "scenario.start_from", f"a scenario id of the table, got {start_from!r}")
+        for k in ("initial_base_pose", "initial_q", "initial_ee_pose_zyx"):
+            if k in value:
+                raise ConfigError(f"{source}: key 'scenario.{k}': give either start_from or the start itself, not both")
+        stored = resolve_scenario(start_from, table, source)
+        value = {**{k: stored[k] for k in ("initial_base_pose", "initial_q", "initial_ee_pose_zyx")},
+                 "robot_variant": stored["robot_variant"], **value}
+        out.update(start_from=start_from, robot_variant=value.get("robot_variant"))
+        del value["start_from"]
     for k in _SCENARIO_REQUIRED:
         if k not in value:
             raise ConfigError(f"{source}: missing key 'scenario.{k}' (expected a list of {_SCENARIO_FIELDS[k]} numbers)")
