@@ -250,13 +250,13 @@ class PlannerNode(Node):
         except (MessageError, ConfigError) as exc:
             reason = f"{exc}; still avoiding {obstacle_msgs.describe(self.obstacles)}"
             self.log(f"{self.name}: obstacles refused: {reason}")
-            self.emit_event("obstacles_rejected", reason)
+            self.emit_event("obstacles_rejected", f"{self.name}: {reason}")
             self._report_now("obstacles", diag.WARN, reason)
             return
         self.obstacles = new
         self.out_obstacles.put(obstacle_msgs.markers_msg(new, self.now_ns() or 0))
         self.log(f"{self.name}: obstacles now {obstacle_msgs.describe(new)}")
-        self.emit_event("obstacles", obstacle_msgs.describe(new))
+        self.emit_event("obstacles", f"{self.name}: {obstacle_msgs.describe(new)}")
         self._report_now("obstacles", diag.OK, f"avoiding {obstacle_msgs.describe(new)} (from obstacles)")
 
 

@@ -11,7 +11,7 @@ Declared in one place (``setup``):
 - subscribes ``cmd`` (pulled by the timing loop, never in a callback) and ``obstacles`` (latched
   MarkerArray, :mod:`mmpc.msgs.obstacles`; handled between physics steps): a well-formed set
   clear of the robot's true configuration replaces the obstacle bodies
-  (``PlantSim.set_obstacles``), anything else is refused (event ``obstacles_rejected``, WARN
+  (``PlantSim.set_obstacles``, event ``obstacles``), anything else is refused (event ``obstacles_rejected``, WARN
   on the ``<instance>: obstacles`` status) and the bodies in place are kept;
 - parameters: :class:`mmpc.plant.params.PlantParams` (``mode`` and ``seed`` come from the
   launch file's ``timing`` and ``seed``).
@@ -173,11 +173,12 @@ class PlantNode(Node):
                                                base_pose=self.sim.base_pose, q=self.sim.arm_q)
         except MessageError as exc:
             self.log(f"{self.name}: obstacles refused: {exc}")
-            self.emit_event("obstacles_rejected", str(exc))
+            self.emit_event("obstacles_rejected", f"{self.name}: {exc}; kept the bodies in place")
             self.report("obstacles", diag.WARN, f"refused a set, kept the bodies in place: {exc}")
             self._status_changed = True
             return
         self.sim.set_obstacles(new)
+        self.emit_event("obstacles", f"{self.name}: {obstacle_msgs.describe(new)}")
         self.log(f"{self.name}: obstacles now {obstacle_msgs.describe(new)} (t={self.sim.t_ns * 1e-9:.3f}s)")
         self.report("obstacles", diag.OK, f"{obstacle_msgs.describe(new)} (from obstacles)")
         self._status_changed = True
