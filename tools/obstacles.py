@@ -62,7 +62,12 @@ def run(args: argparse.Namespace) -> int:
     from mmpc.runtime.wire import Inbox, Outbox
 
     expect = [n for n in args.expect.split(",") if n]
-    session = open_session(session_params_from_args(ZenohParams(), connect=args.connect, config_file=args.zenoh_config))
+    try:
+        session = open_session(session_params_from_args(ZenohParams(), connect=args.connect,
+                                                        config_file=args.zenoh_config))
+    except ConnectionError as exc:
+        print(f"mmpc obstacles: error: {exc}", file=sys.stderr)
+        return 1
     try:
         events = Inbox(session, "events", args.robot, depth=256)
         out = Outbox(session, "obstacles", args.robot)
