@@ -7,6 +7,7 @@ controller, the plant's ``PlantSim.set_obstacles`` a recorder wrapped around the
 """
 from __future__ import annotations
 
+import subprocess
 import threading
 import time
 
@@ -20,6 +21,8 @@ from mmpc.model.robot import cached_robot
 from mmpc.model.scenarios import load_scenarios
 from mmpc.msgs import codec
 from mmpc.msgs.obstacles import markers_msg, obstacles_from_markers
+from mmpc.paths import LAUNCH_DIR
+from mmpc.runtime.processes import mmpc_command
 from mmpc.runtime import diagnostics as diag
 from mmpc.runtime.node import NodeContext
 from mmpc.runtime.session import ZenohParams
@@ -83,7 +86,7 @@ def status(session: TestSession, name: str, level: int, timeout: float = 10.0):
     return session.wait_for_diagnostics(lambda st: st.name == name and st.level == level, timeout)
 
 
-def test_the_planner_takes_a_new_set_and_refuses_a_bad_one(router, monkeypatch):
+def test_the_planner_takes_a_new_set_and_refuses_a_bad_one(router, monkeypatch, tmp_path):
     from mmpc.planner import node as planner_node
     from mmpc.planner.core import PlannerCore
     from mmpc.planner.params import PlannerParams
@@ -139,8 +142,32 @@ def test_the_planner_takes_a_new_set_and_refuses_a_bad_one(router, monkeypatch):
             s.publish("obstacles", markers_msg(()))
             s.wait_for_event("obstacles", 10)
             assert fake.sets[-1] == ()
+
+            # the same through `mmpc obstacles FILE.yaml`: the planner's answer, the exit code
+            good, bad = tmp_path / "good.yaml", tmp_path / "bad.yaml"
+            good.write_text("obstacles:\n  - {name: crate, kind: box, center_world_m: [1, 3, 0.3], size_m: [0.4, 0.4, 0.6]}\n")
+            bad.write_text("obstacles:\n  - {name: lamp, kind: sphere, center_world_m: [2.0, 0.0, 1.45], size_m: 0.05}\n")
+            cli = lambda f: subprocess.run(mmpc_command("obstacles", str(f), "--connect", router.endpoint,  # noqa: E731
+                                                        "--expect", "planner"), capture_output=True, text=True,
+                                           timeout=60)
+            done = cli(good)
+            assert done.returncode == 0 and "planner: accepted: crate (box)" in done.stdout, done.stdout + done.stderr
+            assert fake.sets[-1] == parse_obstacles([{"name": "crate", "kind": "box", "center_world_m": [1, 3, 0.3],
+                                                      "size_m": [0.4, 0.4, 0.6]}])
+            done = cli(bad)
+            assert done.returncode == 1 and "planner: REFUSED: obstacles: obstacle 'lamp'" in done.stdout, done.stdout
         finally:
             stop_node(node, thread)
+
+
+def test_mmpc_obstacles_checks_a_file_without_a_network(tmp_path):
+    f = tmp_path / "o.yaml"
+    f.write_text("obstacles:\n  - {name: b, kind: sphere, center_world_m: [0, 0, 1], size_m: -1}\n")
+    done = subprocess.run(mmpc_command("obstacles", str(f), "--check"), capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and f"{f}: obstacles[b].size_m: expected sizes > 0" in done.stderr
+    done = subprocess.run(mmpc_command("obstacles", str(LAUNCH_DIR / "obstacles_shelf.yaml"), "--check"),
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == "obstacles: cabinet (box), board (box), back (box)"
 
 
 def test_the_plant_replaces_its_bodies_and_refuses_a_set_in_the_robot(router, monkeypatch):
