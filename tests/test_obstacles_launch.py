@@ -155,3 +155,11 @@ def test_the_start_checked_is_the_plants_when_the_file_has_no_scenario(tmp_path,
     with pytest.raises(ConfigError, match="obstacle 'post' overlaps the robot's start"):
         load_launch_file(path)
     assert launch_file.SCENARIO_TABLE.is_file()
+
+
+def test_the_graph_lists_the_obstacles():
+    from mmpc.runtime.launch import graph_text
+
+    text = graph_text(load_launch_file(LAUNCH_DIR / "obstacles_table.yaml"))
+    assert "obstacles (world frame, to the plant and the planner): table (box at [2.85, 0.0, 0.36] m)" in text
+    assert "obstacles (" not in graph_text(load_launch_file(LAUNCH_DIR / "scenario_1.yaml"))

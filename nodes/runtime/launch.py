@@ -67,6 +67,9 @@ def graph_text(plan: LaunchPlan) -> str:
     lines.append(f"robot {s.robot}, timing {s.timing}, seed {s.seed}, scenario {scenario}, "
                  f"duration {'unlimited' if s.duration_s is None else f'{s.duration_s:g} s'}, stop on event: {stop}")
     lines.append(f"router: {'mmpc router on' if s.router.mode == 'start' else 'external at'} {s.router.endpoint}")
+    if plan.obstacles:
+        lines.append("obstacles (world frame, to the plant and the planner): "
+                     + ", ".join(f"{o.name} ({o.kind} at {list(o.center_world_m)} m)" for o in plan.obstacles))
     lines.append("nodes (start order):")
     width = max(len(n.name) for n in plan.nodes)
     for n in start_order(plan):
