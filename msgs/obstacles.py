@@ -17,9 +17,9 @@ One marker an obstacle: ``ns`` is its name (``id`` 0), ``pose.position`` its cen
 ``header.frame_id`` ``odom`` (``world`` and an empty frame are taken as odom, anything else
 is refused: the nodes do no tf lookup). A message is the whole set: it replaces the previous
 one (an empty array clears it). ``DELETEALL`` markers are allowed and skipped (the published
-set starts with one, so that viewers drop obstacles that are gone); ``DELETE`` and every other
-marker type are refused, as are NaN, sizes <= 0, more than ``MAX_OBSTACLES`` obstacles and
-two markers with one name. Every check ends in :func:`mmpc.model.obstacles.parse_obstacles`.
+set starts with one, so that viewers drop obstacles that are gone). Refused: a ``DELETE``
+marker, any marker type but the three, NaN, sizes <= 0, a tilted box or cylinder, more than
+``MAX_OBSTACLES`` obstacles, two markers with one name. Every check ends in :func:`mmpc.model.obstacles.parse_obstacles`.
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ __all__ = ["MARKER_TYPES", "FRAME", "ACCEPTED_FRAMES", "COLORS_RGBA", "marker_ms
 
 MARKER_TYPES: dict[str, int] = {"box": 1, "sphere": 2, "cylinder": 3}   # visualization_msgs/Marker CUBE, SPHERE, CYLINDER
 _KIND_OF_TYPE = {v: k for k, v in MARKER_TYPES.items()}
-_ADD, _DELETE, _DELETEALL = 0, 2, 3
+_ADD, _DELETEALL = 0, 3   # Marker.ADD (= MODIFY), Marker.DELETEALL
 FRAME = "odom"
 ACCEPTED_FRAMES = ("odom", "world", "")
 #: Colours (r, g, b, a) the planner draws each kind with (translucent: the arm stays visible).
