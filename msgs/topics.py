@@ -84,9 +84,10 @@ _ROWS = [
           "a new reference pose of ee_link in odom for the running planner (it starts from the "
           "scenario's); latched",
           subscribers=("planner", "logger"), latched=True),
-    Topic("obstacles", "visualization_msgs/msg/MarkerArray", "user / mmpc obstacles", "on change",
-          "a new obstacle set (one CUBE, SPHERE or CYLINDER marker each, ns = name, frame odom; the "
-          "whole set: it replaces the last, an empty array clears it; mmpc.msgs.obstacles); latched",
+    Topic("obstacles", "visualization_msgs/msg/MarkerArray", "user / launcher", "on change",
+          "a new obstacle set, e.g. from `mmpc obstacles FILE.yaml` (one CUBE, SPHERE or CYLINDER marker "
+          "each, ns = name, frame odom; the whole set: it replaces the last, an empty array clears it; "
+          "mmpc.msgs.obstacles); latched",
           subscribers=("planner", "plant", "logger"), latched=True),
     Topic("obstacles/active", "visualization_msgs/msg/MarkerArray", "planner", "at start + on change",
           "the obstacle set the planner avoids (the launch file's, then each accepted `obstacles`), "
