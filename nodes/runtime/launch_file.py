@@ -224,10 +224,11 @@ def _check_obstacles_leave_room(top: str, obstacles: tuple[Obstacle, ...], plann
     reference, else its params' Table 1 scenario)."""
     from mmpc.model.clearance import obstacle_set_problem
     from mmpc.model.scenarios import load_scenarios
+    from mmpc.model.variants import DEFAULT_VARIANT
 
     params = {n.kind: n.params for n in planned}
     plant, planner = params.get("plant"), params.get("planner")
-    variant = (plant or planner or {}).get("variant") or (scenario or {}).get("robot_variant") or "paper"
+    variant = (plant or planner or {}).get("variant") or (scenario or {}).get("robot_variant") or DEFAULT_VARIANT
     sc = scenario or {}
     start = goal = None
     if "initial_base_pose" in sc and "initial_q" in sc:
