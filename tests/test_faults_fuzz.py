@@ -38,7 +38,8 @@ pytestmark = pytest.mark.slow
 FUZZED = [t.name for t in topics.TOPICS.values() if not t.name.startswith("bench/")]
 #: topic -> the stack's nodes whose input checks see it (the logger records raw bytes, unchecked)
 CHECKED_BY = {"cmd": ["plant"], "joint_states": ["estimator"], "base_pose_fix": ["estimator"],
-              "robot_description": ["estimator"], "robot_state": ["planner"], "reference": ["planner"]}
+              "robot_description": ["estimator"], "robot_state": ["planner"], "reference": ["planner"],
+              "obstacles": ["planner", "plant"]}
 KINDS = ["random_bytes", "truncated", "other_type_own_encoding", "other_type_topic_encoding", "non_finite",
          "huge_array", "stamp_past", "stamp_future", "no_attachment", "garbage_attachment", "outside_U"]
 #: topics a node reads without the runtime's stamp-order check (it orders them itself)
