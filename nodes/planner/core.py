@@ -24,7 +24,13 @@
 4. tracks convergence (:meth:`PlannerCore.assess`, after the command has left: 1-3 are the
    command's path, :meth:`PlannerCore.command`): position error |p - p_r| and
    E^theta = 3 - tr(R R_r^T), eq. (16), both below their thresholds for ``hold_s`` of stamp
-   time -> one ``converged`` event, re-armed when the goal changes.
+   time -> one ``converged`` event, re-armed when the goal changes;
+5. supervises progress (:mod:`mmpc.planner.progress`, in :meth:`PlannerCore.assess`): no
+   progress for a while, every solve failing or at rest away from the goal -> ``stuck``, a
+   cold re-seed of the NMPC (``reset()``) as the recovery, and when that makes no progress
+   either, ``gave_up``: from then on every due snapshot is answered with a zero command
+   (:meth:`PlannerCore.command`, no solve) until a new goal arrives. The events come back in
+   ``PlannerStep.progress_events``.
 
 References are validated before they replace the goal (``set_reference``): finite numbers,
 a rotation (||R^T R - I||_F within tolerance, det R > 0) or a unit quaternion (norm within
@@ -52,9 +58,10 @@ from mmpc.nmpc.backends import Status
 from mmpc.nmpc.closed_loop import integrate_base_pose
 from mmpc.nmpc.controller import Fallback, MeasuredState, Nmpc, NmpcResult
 from mmpc.planner.params import PlannerParams
+from mmpc.planner.progress import ProgressEvent, ProgressSample, ProgressSupervisor
 
 __all__ = ["PlannerCore", "Goal", "StateSnapshot", "ReferenceVerdict", "Skipped", "PlannerStep", "Controller",
-           "EARLY_FRACTION_OF_TAU", "stage_cost"]
+           "EARLY_FRACTION_OF_TAU", "HELD_STATUS", "stage_cost"]
 
 NS_PER_S = 1_000_000_000
 #: A snapshot at most this fraction of tau before a control instant (and less than half the
@@ -62,6 +69,10 @@ NS_PER_S = 1_000_000_000
 EARLY_FRACTION_OF_TAU = 0.1
 #: The latency compensation uses the median of this many last state-to-release times.
 LATENCY_WINDOW = 15
+#: ``PlannerStep.status`` of a period answered with the zero command without a solve: the
+#: planner gave up on the goal and holds the robot at rest (negative: no backend's status).
+HELD_STATUS = -1
+HELD_TEXT = "not solved: gave up on this goal, holding the robot at rest (zero command)"
 
 
 # --------------------------------------------------------------------------- inputs
@@ -139,6 +150,8 @@ class PlannerStep:
     p_world_ee_measured: np.ndarray | None = None  # (3,) the feedback position
     latency_compensation_s: float = 0.0  # the feedback was moved forward by this (the last command held)
     assessed: bool = False        # errors and convergence filled in (PlannerCore.assess)
+    held: bool = False            # no solve: the planner gave up on the goal and sends zero (HELD_STATUS)
+    progress_events: tuple[ProgressEvent, ...] = ()  # what the progress supervision said at this step
 
     @property
     def predicted_p_world_ee(self) -> np.ndarray:
@@ -155,6 +168,8 @@ class Controller(Protocol):
     """What the planner needs of the NMPC core: ``mmpc.nmpc.Nmpc.solve`` returning an ``NmpcResult``."""
 
     def solve(self, measured: MeasuredState, reference: tuple[np.ndarray, np.ndarray]) -> NmpcResult: ...
+
+    # optional: ``reset()`` (``Nmpc.reset``: the next solve starts cold), the progress recovery
 
 
 # --------------------------------------------------------------------------- helpers
@@ -232,6 +247,10 @@ class PlannerCore:
         self.references_rejected = 0
         self.converged = False
         self._below_since_ns: int | None = None
+        c = params.convergence
+        self.progress = ProgressSupervisor(params.progress, c.position_threshold_m, c.orientation_threshold)
+        self.held_steps = 0
+        self.reseeds = 0
 
     # ------------------------------------------------------------------ goal
     @property
@@ -344,6 +363,8 @@ class PlannerCore:
         if bad:
             return self._skip(Skipped(state.stamp_ns, "bad_state", bad))
         self._advance_instant(state.stamp_ns)
+        if self.progress.holds(self.goal.version):  # gave up on this goal: at rest, a zero command each period, no solve
+            return self._held_step(state, R_meas)
         measured, ahead_s = self.compensated(self._measured(state, R_meas), state.stamp_ns)
         result = self.controller.solve(measured, (self.goal.p_world_ee, self.goal.R_world_ee))
         return self._step_from(state, R_meas, result, ahead_s)
@@ -384,8 +405,43 @@ class PlannerCore:
         e_pos = float(np.linalg.norm(p_meas - self.goal.p_world_ee))
         e_rot = orientation_error_metric(step.R_world_ee_measured, self.goal.R_world_ee)
         newly = self._update_convergence(step.state_stamp_ns, e_pos, e_rot)
+        events = tuple(self.progress.update(ProgressSample(
+            stamp_ns=step.state_stamp_ns, position_error_m=e_pos, orientation_error=e_rot,
+            solve_ok=step.fallback == "none" and not step.guard, status_text=step.status_text,
+            p_world_ee=p_meas, R_world_ee=step.R_world_ee_measured, goal_version=step.goal_version,
+            converged=self.converged)))
+        if any(e.reseed for e in events):
+            self.reseed()
         return dataclasses.replace(step, position_error_m=e_pos, orientation_error=e_rot, converged=self.converged,
-                                   newly_converged=newly, assessed=True)
+                                   newly_converged=newly, assessed=True, progress_events=events)
+
+    def reseed(self) -> None:
+        """The progress recovery: the NMPC forgets its warm start, its next solve starts from a new
+        (cold) first guess (``Nmpc.reset``; a controller without ``reset`` is left as it is)."""
+        reset = getattr(self.controller, "reset", None)
+        if callable(reset):
+            reset()
+            self.reseeds += 1
+
+    def _held_step(self, state: StateSnapshot, R_meas: np.ndarray) -> PlannerStep:
+        """The zero command for a snapshot, without a solve (the planner gave up on the goal)."""
+        self.held_steps += 1
+        p = np.asarray(state.p_world_ee, float)
+        n = int(self.params.nmpc.horizon)
+        e_p = float(np.linalg.norm(p - self.goal.p_world_ee))
+        e_th = orientation_error_metric(R_meas, self.goal.R_world_ee)
+        result = NmpcResult(
+            u=np.zeros(3), qdot=np.zeros(7), fallback="zero", status=HELD_STATUS, status_text=HELD_TEXT,
+            iterations=0, solve_time_s=0.0, solve_cpu_time_s=0.0, cost=math.nan, backend=self.params.nmpc.backend,
+            position_error_m=e_p, orientation_error=e_th, predicted_p_world_ee=np.tile(p, (n + 1, 1)),
+            predicted_theta=np.tile(vec9(R_meas), (n + 1, 1)), planned_controls=np.zeros((n, 10)))
+        return PlannerStep(
+            state_stamp_ns=state.stamp_ns, u=np.zeros(3), qdot=np.zeros(7), fallback="zero",
+            backend=result.backend, status=HELD_STATUS, status_text=HELD_TEXT, iterations=0, solve_time_s=0.0,
+            cost=math.nan, position_error_m=math.nan, orientation_error=math.nan, deadline_miss=False,
+            deadline_misses=self.deadline_misses, converged=self.converged, newly_converged=False,
+            goal_version=self.goal.version, R_world_ee_measured=R_meas, result=result, p_world_ee_measured=p,
+            held=True)
 
     def release_problem(self, step: PlannerStep, now_ns: int | None) -> Skipped | None:
         """Just before the command leaves: None to send it, or why not (counted as
@@ -497,7 +553,8 @@ class PlannerCore:
     def counters(self) -> dict[str, int]:
         """Cumulative counts for diagnostics."""
         out = {"steps": self.steps, "deadline_misses": self.deadline_misses,
-               "references_accepted": self.references_accepted, "references_rejected": self.references_rejected}
+               "references_accepted": self.references_accepted, "references_rejected": self.references_rejected,
+               "held_at_rest": self.held_steps, "reseeds": self.reseeds}
         out.update({f"fallback.{k}": v for k, v in self.fallbacks.items()})
         out.update({f"skipped.{k}": v for k, v in self.skipped.items()})
         return out

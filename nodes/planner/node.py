@@ -9,8 +9,11 @@ Declared in one place (``setup``):
 - publishes, for each control period acted on: ``cmd`` (first: it is on the control path),
   ``solver_stats`` (same header stamp and state stamp), ``predicted_path`` (odom);
   ``events``: ``converged <detail>`` once per goal (the launcher's stop condition),
-  ``goal <pose>`` / ``goal_rejected <reason>`` when a reference arrives; ``diagnostics``
-  statuses ``<instance>: goal``, ``: state``, ``: solver``;
+  ``goal <pose>`` / ``goal_rejected <reason>`` when a reference arrives; ``stuck``,
+  ``recovered``, ``gave_up`` from the progress supervision (:mod:`mmpc.planner.progress`;
+  ``gave_up`` once a goal, then a zero command every period); ``diagnostics`` statuses
+  ``<instance>: goal``, ``: state``, ``: solver``, ``: progress`` (WARN while stuck and
+  recovering, ERROR once it gave up);
 - a timer every tau on the node's clock that reports when no command went out for longer than
   ``max_state_age_s`` and why (no state, a stale state);
 - a command whose state has grown older than ``max_state_age_s`` by the end of its solve (the
@@ -88,6 +91,9 @@ class PlannerNode(Node):
         self.report("goal", diag.OK, f"goal {self.core.goal.describe()}")
         self.report("state", diag.OK, "waiting for the first robot_state", self._state_figures)
         self.report("solver", diag.OK, f"built in {self.core.build_time_s:.2f} s, no solve yet", self._solver_figures)
+        self._progress_figures: dict = {}
+        self.report("progress", diag.OK, "no goal pursued yet" if p.progress.enabled else "supervision off",
+                    self._progress_figures)
 
     # ------------------------------------------------------------------ inputs
     def on_reference(self, rx: Received) -> None:
@@ -120,7 +126,7 @@ class PlannerNode(Node):
         late = self.core.release_problem(step, now)  # the last check before the wire
         if late is not None:
             self._report_now("state", diag.WARN, late.reason, self._state_values(step.state_stamp_ns))
-            self._emit_converged(self.core.assess(step))  # the measured state did converge: the launcher must hear it
+            self._emit_events(self.core.assess(step))  # e.g. it did converge: the launcher must hear it
             return
         stamp_ns = max(step.state_stamp_ns, now if now is not None else step.state_stamp_ns)
         sent = self.out_cmd.put(messages.command_msg(step, stamp_ns), hand_off=True)  # out before the stats and the path
@@ -130,26 +136,55 @@ class PlannerNode(Node):
         self._handling_us.append((t_put_ns - rx.receive_ns) * 1e-3 - step.solve_time_s * 1e6)
         step = self.core.assess(step)
         self._last_command_state_ns = step.state_stamp_ns
-        self._solve_times_s.append(step.solve_time_s)
+        if not step.held:
+            self._solve_times_s.append(step.solve_time_s)
         self.out_stats.put(messages.solver_stats_msg(step, stamp_ns))
         self.out_path.put(messages.path_msg(step, stamp_ns, self.tau_ns))
-        self._emit_converged(step)
+        self._emit_events(step)
         self._report_step(step)
 
-    def _emit_converged(self, step: PlannerStep) -> None:
+    def _emit_events(self, step: PlannerStep) -> None:
+        """``converged`` and the progress supervision's events of this step, and the ``progress`` status."""
+        # t: since the first state received (lockstep: simulated time; realtime: not the epoch)
+        t0_ns = self._first_state_stamp_ns or 0
         if step.newly_converged:
-            # t: since the first state received (lockstep: simulated time; realtime: not the epoch)
-            t_s = (step.state_stamp_ns - (self._first_state_stamp_ns or 0)) * 1e-9
+            t_s = (step.state_stamp_ns - t0_ns) * 1e-9
             detail = (f"t={t_s:.3f}s position_error_m={step.position_error_m:.3g} "
                       f"orientation_error={step.orientation_error:.3g} goal={step.goal_version}")
             self.emit_event("converged", detail)
             self.log(f"{self.name}: converged ({detail})")
+        for event in step.progress_events:
+            detail = event.detail(t0_ns)
+            self.emit_event(event.kind, detail)
+            self.log(f"{self.name}: {event.kind} ({detail})")
+        self._report_progress(step.progress_events[-1] if step.progress_events else None)
+
+    def _report_progress(self, event) -> None:
+        """The ``progress`` status: its level follows the supervisor's phase; each event is published at once."""
+        sup = self.core.progress
+        self._progress_figures.clear()
+        self._progress_figures.update(sup.summary())
+        if sup.phase == "gave_up":
+            level, msg = diag.ERROR, f"gave up on goal {self.core.goal.version}: {sup.reason}; holding the robot at rest"
+        elif sup.phase == "recovering":
+            level, msg = diag.WARN, (f"stuck: {sup.reason}; recovering (NMPC re-seeded cold), "
+                                     f"{sup.recovery_left_s():.1f} s left")
+        elif sup.phase == "converged":
+            level, msg = diag.OK, f"converged on goal {self.core.goal.version}"
+        elif sup.phase == "off":
+            level, msg = diag.OK, "supervision off"
+        else:
+            level, msg = diag.OK, f"progressing (last progress {sup.since_progress_s():.1f} s ago)"
+        (self._report_now if event is not None else self.report)("progress", level, msg, self._progress_figures)
 
     def _report_step(self, step: PlannerStep) -> None:
         """The statuses after a step: only the level and message here; the figures at the diagnostics period."""
         self._last_step = step
         self.report("state", diag.OK, "acting on robot_state every period", self._state_figures)
-        if step.guard:
+        if step.held:
+            self.report("solver", diag.WARN, "not solving: gave up on the goal, holding the robot at rest",
+                        self._solver_figures)
+        elif step.guard:
             self._report_now("solver", diag.ERROR, step.guard, self._solver_figures)
         elif step.fallback != "none" or step.deadline_miss:
             why = (f"overran its budget ({step.solve_time_s * 1e3:.1f} ms > {self.core.time_budget_s * 1e3:.1f} ms)"
@@ -174,7 +209,7 @@ class PlannerNode(Node):
         return {
             "backend": step.backend, "last_status": f"{step.status} {step.status_text}".strip(),
             "last_solve_time_ms": f"{step.solve_time_s * 1e3:.2f}",
-            "max_solve_time_ms": f"{max(self._solve_times_s) * 1e3:.2f}",
+            "max_solve_time_ms": f"{max(self._solve_times_s, default=0.0) * 1e3:.2f}",
             "time_budget_ms": f"{self.core.time_budget_s * 1e3:.1f}",
             "position_error_m": f"{step.position_error_m:.4g}", "orientation_error": f"{step.orientation_error:.4g}",
             "converged": str(step.converged), "latency_compensation_ms": f"{step.latency_compensation_s * 1e3:.1f}",

@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 from mmpc.errors import ConfigError
 from mmpc.model.variants import DEFAULT_VARIANT, check_variant
 from mmpc.nmpc.config import NmpcConfig
+from mmpc.planner.progress import ProgressParams
 
-__all__ = ["PlannerParams", "GoalPose", "ConvergenceParams", "ReferenceChecks"]
+__all__ = ["PlannerParams", "GoalPose", "ConvergenceParams", "ReferenceChecks", "ProgressParams"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class PlannerParams:
     goal: GoalPose | None = None           # an explicit first goal (overrides the scenarios)
     max_state_age_s: float | None = None   # older state snapshots are not acted on; None -> 2 tau_s
     convergence: ConvergenceParams = field(default_factory=ConvergenceParams)
+    progress: ProgressParams = field(default_factory=ProgressParams)  # stuck / recovery / gave_up (progress.py)
     reference_checks: ReferenceChecks = field(default_factory=ReferenceChecks)
     latency_compensation: bool = True      # realtime: solve from the state predicted for when the command
                                            # takes over (the last command held over the measured latency); see README
