@@ -12,7 +12,8 @@
 robot: mm0
 timing: lockstep            # realtime | lockstep (lockstep: one state, one command; deterministic)
 seed: 1                     # sensor noise (plant); same seed + lockstep -> the same streams
-stop_on_event: converged    # the planner's goal reached; at its time limit (stop_after_s) the
+stop_on_event: [converged, gave_up]  # the goal reached, or the planner gave up on it (nodes/planner/
+                            # README.md: progress supervision); at its time limit (stop_after_s) the
                             # plant ends by itself (exit 0, event `finished`), which ends the run
 duration_s: 1800            # wall-clock safety net; the simulated-time limit is plant.stop_after_s
 router: {mode: start, endpoint: tcp/127.0.0.1:7447}
@@ -23,6 +24,8 @@ nodes:
       out: runs             # one file a run: runs/run_<YYYYmmdd-HHMMSS>.mcap
   planner:                  # builds its solver before it declares itself up
     after: [logger]
+    restart: on-failure     # a planner that dies comes back; the plant's watchdog stops the robot meanwhile
+    max_restarts: 3         # (README, "Faults"; tests/test_faults_process.py runs this file)
     params:
       nmpc:                 # the paper's Section 4 (mmpc.nmpc.config.NmpcConfig for every key)
         tau_s: &tau_s 0.15
@@ -39,6 +42,9 @@ nodes:
         hold_s: 1.0
   estimator:
     after: [logger]
+    restart: on-failure     # the same; meanwhile the planner sends nothing (its state ages past 2 tau)
+    max_restarts: 3
+    restart_backoff_s: 1.0
     params:
       # The sensors (the plant draws its noise with these numbers, the filter weighs with them:
       # mmpc.estimator.params.SensorNoise). Table 1's thresholds (1 mm, E^theta 1e-5) are below

@@ -207,3 +207,15 @@ def test_reference_falls_back_to_the_launch_scenario(tmp_path):
     assert row.reference_source == "launch scenario"
     assert row.final_position_error_m == pytest.approx(truth["e_p"][-1], abs=1e-9)
     assert row.final_orientation_error == pytest.approx(truth["E"][-1], abs=1e-9)
+
+
+def test_planner_outcome_is_the_progress_supervision_last_word_on_the_goal_in_force():
+    from mmpc.tools.report import planner_outcome
+
+    stuck = "stuck t=15.000s position_error_m=0.08 orientation_error=1e-07 goal=0 reason=at rest 80.0 mm"
+    gave = "gave_up t=30.000s position_error_m=0.08 orientation_error=1e-07 goal=0 reason=no progress"
+    assert planner_outcome(["recording x", "goal p=[..]"]) == (None, "")
+    assert planner_outcome([stuck]) == ("stuck", stuck.partition(" ")[2])
+    assert planner_outcome([stuck, "recovered t=17.0s ..."]) == (None, "")
+    assert planner_outcome([stuck, gave]) == ("unreachable", gave.partition(" ")[2])
+    assert planner_outcome([stuck, gave, "goal p=[1, 2, 3] m"]) == (None, "")  # a new goal afterwards

@@ -36,6 +36,9 @@ def test_stop_reason_from_the_recorded_events():
         == "converged t=64.050s"
     assert _stop_reason(["recording x.mcap", "finished t=180.000s"], 0) == "time limit"
     assert _stop_reason(["recording x.mcap"], 1) == "exit 1"
+    assert _stop_reason(["stuck t=15.000s position_error_m=0.1 orientation_error=0 goal=0 reason=at rest",
+                         "gave_up t=30.000s position_error_m=0.1 orientation_error=0 goal=0 reason=x"], 0) \
+        == "gave up t=30.000s"
 
 
 def _run(name: str, **summary) -> ScenarioRun:
@@ -65,6 +68,20 @@ def test_the_table_has_a_row_a_run_and_the_papers_row():
     assert "1 of 3 converged" in text and "scenario_7: 5" in text
     js = results_json(runs)
     assert js["converged"] == 1 and [r["converged"] for r in js["runs"]] == [True, False, False]
+
+
+def test_a_run_the_planner_gave_up_on_says_unreachable_not_a_bare_no():
+    runs = [_run("blocked", converged=False, settling_time_s=None, final_position_error_m=0.08,
+                 planner_outcome="unreachable", planner_outcome_detail="t=30.000s ... reason=at rest 80.0 mm"),
+            _run("late", converged=False, settling_time_s=None, planner_outcome="stuck",
+                 planner_outcome_detail="t=170.000s ... reason=every solve failing")]
+    runs[0].stop = "gave up t=30.000s"
+    text = table_text(runs)
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in text.splitlines() if line.startswith("| ")]
+    assert rows[1][2] == "unreachable" and rows[1][11] == "gave up t=30.000s" and rows[2][2] == "stuck"
+    assert "blocked: unreachable: t=30.000s ... reason=at rest 80.0 mm" in text
+    js = results_json(runs)
+    assert [r["outcome"] for r in js["runs"]] == ["unreachable", "stuck"] and js["converged"] == 0
 
 
 def _cli(*args, cwd=None):

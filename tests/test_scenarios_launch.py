@@ -40,6 +40,16 @@ def test_every_shipped_file_validates_and_is_exercised(path):
     assert callable(getattr(importlib.import_module(module), func)), f"{path.name}: no test {EXERCISED_BY[path.name]}"
 
 
+@pytest.mark.parametrize("path", [*SHIPPED, LAUNCH_DIR / "multihost" / "planner.yaml"], ids=lambda p: p.name)
+def test_every_shipped_file_restarts_planner_and_estimator_and_ends_when_the_planner_gives_up(path):
+    # what the README's fault table promises (planner and estimator SIGKILL rows)
+    plan = load_launch_file(path)
+    for n in plan.nodes:
+        if n.kind in ("planner", "estimator"):
+            assert n.entry.restart == "on-failure" and n.entry.max_restarts >= 1, (path.name, n.name)
+    assert {"converged", "gave_up"} <= set(plan.stop_events), path.name
+
+
 @pytest.mark.parametrize("scenario_id", SCENARIO_IDS)
 def test_scenario_files_start_where_table1_says(scenario_id):
     plan = load_launch_file(scenario_file(scenario_id))
@@ -48,7 +58,7 @@ def test_scenario_files_start_where_table1_says(scenario_id):
     assert s["id"] == scenario_id
     assert s["initial_base_pose"] == list(table.initial_base_pose) and s["initial_q"] == list(table.initial_q)
     assert s["reference_pose_zyx"] == list(table.reference_pose_zyx)
-    assert plan.spec.timing == "lockstep" and plan.stop_events == ["converged"]
+    assert plan.spec.timing == "lockstep" and plan.stop_events == ["converged", "gave_up"]
     assert plan.files == [LAUNCH_DIR / "common.yaml", scenario_file(scenario_id)]  # shared, not copied
     plant = next(n for n in plan.nodes if n.kind == "plant")
     assert plant.params["stop_after_s"] == 180.0

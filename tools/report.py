@@ -15,10 +15,15 @@ Table (``summary.md`` and ``summary.json``), one row a run:
   1e-5: the thresholds the project reads in the paper); the settling time is the first time
   after which every sample stays within both (the paper does not define it). The planner's
   own ``SolverStats.converged`` flag of the last solve (judged on its estimated state) is
-  shown beside it.
+  shown beside it; where the planner said it could not get there (its progress supervision,
+  ``mmpc.planner.progress``, on ``events``) that column says so: ``unreachable`` after a
+  ``gave_up`` event, ``stuck`` after a ``stuck`` event that no ``recovered`` or ``converged``
+  followed (``planner_outcome`` and its event's text in the JSON);
 - final position / orientation errors: at the last ``ground_truth/ee_pose`` sample, against the
   reference in force when it arrived;
-- solve time mean / max / std (population std, ddof = 0) over every ``solver_stats`` sample;
+- solve time mean / max / std (population std, ddof = 0) over every ``solver_stats`` sample of
+  a solve (not the periods in which the planner, having given up, held the robot at rest without
+  solving: status ``HELD_STATUS``);
   deadline misses (the largest of the cumulative ``deadline_misses``), fallbacks (solves whose
   command came from a fallback);
 - constraint violations seen at the plant: the plant's own count, from its last
@@ -54,6 +59,7 @@ from mmpc.errors import MmpcError
 from mmpc.logger.recorder import META_LOSS, META_RUN, META_URDF
 from mmpc.model.pose import orientation_error_metric, rot_from_quat, rot_zyx
 from mmpc.msgs import topics
+from mmpc.planner.progress import HELD_STATUS  # light: not the NMPC
 
 TOPIC_EE = topics.topic("ground_truth/ee_pose").ros_name
 TOPIC_REF = topics.topic("reference").ros_name
@@ -61,6 +67,7 @@ TOPIC_STATS = topics.topic("solver_stats").ros_name
 TOPIC_JOINTS = topics.topic("joint_states").ros_name
 TOPIC_URDF = topics.topic("robot_description").ros_name
 TOPIC_DIAG = topics.topic("diagnostics").ros_name
+TOPIC_EVENTS = topics.topic("events").ros_name
 PLANT_CONSTRAINTS_STATUS = ": constraints"  # status name suffix of mmpc.plant.node's constraint report
 
 POS_TOL_M = 1e-3  # the paper's convergence thresholds (Table 1 runs), on the plant's ground truth
@@ -146,6 +153,7 @@ class RunLog:
     lost_partial: bool
     run_metadata: dict[str, str] = field(default_factory=dict)
     reference_source: str = "reference topic"
+    events: list[str] = field(default_factory=list)  # the `events` strings, in arrival order
 
     @property
     def position_error_m(self) -> np.ndarray:
@@ -168,12 +176,13 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
         raise ReportError(f"{path}: no such file")
     ee_t, ee_p, ee_R, ref_p, ref_R = [], [], [], [], []
     st_t, st_solve, st_miss, st_fb, st_conv = [], [], [], [], []
+    events: list[str] = []
     joints: list = []
     urdf_from_topic = ""
     ref: tuple[np.ndarray, np.ndarray] | None = None
     nan_p, nan_R = np.full(3, np.nan), np.full((3, 3), np.nan)
     plant_status: dict[str, str] | None = None  # the last constraints status of the plant
-    wanted = [TOPIC_EE, TOPIC_REF, TOPIC_STATS, TOPIC_JOINTS, TOPIC_URDF, TOPIC_DIAG]
+    wanted = [TOPIC_EE, TOPIC_REF, TOPIC_STATS, TOPIC_JOINTS, TOPIC_URDF, TOPIC_DIAG, TOPIC_EVENTS]
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         try:
@@ -193,7 +202,11 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
             ee_R.append(R)
             ref_p.append(ref[0] if ref else nan_p)
             ref_R.append(ref[1] if ref else nan_R)
+        elif channel.topic == TOPIC_EVENTS:
+            events.append(msg.data)
         elif channel.topic == TOPIC_STATS:
+            if msg.status == HELD_STATUS:  # no solve: held at rest after giving up
+                continue
             st_t.append(_stamp_s(msg.header))
             st_solve.append(msg.solve_time_s)
             st_miss.append(msg.deadline_misses)
@@ -239,8 +252,24 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
         planner_converged=np.array(st_conv, dtype=bool),
         violations=violations,
         lost=int(loss["lost"]) if loss else None, lost_partial=bool(loss) and not final,
-        run_metadata=run_meta, reference_source=reference_source,
+        run_metadata=run_meta, reference_source=reference_source, events=events,
     )
+
+
+def planner_outcome(events: list[str]) -> tuple[str | None, str]:
+    """What the planner's progress supervision last said of the goal in force at the end of a run:
+    ``("unreachable", detail)`` after ``gave_up``, ``("stuck", detail)`` after a ``stuck`` that no
+    ``recovered`` or ``converged`` followed, else ``(None, "")``. A new ``goal`` starts afresh."""
+    outcome: tuple[str | None, str] = (None, "")
+    for text in events:
+        word, _, detail = text.partition(" ")
+        if word in ("goal", "recovered", "converged"):
+            outcome = (None, "")
+        elif word == "stuck":
+            outcome = ("stuck", detail)
+        elif word == "gave_up":
+            outcome = ("unreachable", detail)
+    return outcome
 
 
 def _scenario_reference(run_meta: dict[str, str]) -> tuple[np.ndarray, np.ndarray] | None:
@@ -295,6 +324,8 @@ class RunSummary:
     messages_lost: int | None
     messages_lost_partial: bool
     reference_source: str
+    planner_outcome: str | None = None   # "unreachable" | "stuck" | None (planner_outcome())
+    planner_outcome_detail: str = ""     # the text of that event
 
 
 def settling_time(t_s: np.ndarray, within: np.ndarray) -> float | None:
@@ -312,6 +343,7 @@ def summarize(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TO
     t_settle = settling_time(run.t_s, within)
     solve = run.solve_time_s
     v = run.violations
+    outcome, outcome_detail = planner_outcome(run.events)
     return RunSummary(
         name=run.name, file=str(run.path), duration_s=float(run.t_s[-1]),
         converged=t_settle is not None, settling_time_s=t_settle,
@@ -326,6 +358,7 @@ def summarize(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TO
         constraint_violations=v.count if v else None, violations_source=v.source if v else None,
         violations_detail=dict(v.detail) if v else None,
         messages_lost=run.lost, messages_lost_partial=run.lost_partial, reference_source=run.reference_source,
+        planner_outcome=outcome, planner_outcome_detail=outcome_detail,
     )
 
 
@@ -345,7 +378,7 @@ def markdown_table(rows: list[RunSummary], pos_tol_m: float, ori_tol: float) -> 
     for r in rows:
         lost = _fmt(r.messages_lost) + (" (partial)" if r.messages_lost_partial else "")
         cells = [r.name, _fmt(r.converged), _fmt(r.settling_time_s, ".2f"), _fmt(r.final_position_error_m, ".2e"),
-                 _fmt(r.final_orientation_error, ".2e"), _fmt(r.planner_converged),
+                 _fmt(r.final_orientation_error, ".2e"), r.planner_outcome or _fmt(r.planner_converged),
                  _fmt(r.solve_time_mean_s, ".1f", 1e3), _fmt(r.solve_time_max_s, ".1f", 1e3),
                  _fmt(r.solve_time_std_s, ".1f", 1e3), _fmt(r.deadline_misses), _fmt(r.fallbacks),
                  _fmt(r.constraint_violations) + ("*" if r.violations_source == "joint_states vs URDF" else ""), lost]

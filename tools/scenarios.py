@@ -12,9 +12,10 @@ process) on a free local port, with a few keys set for the run (``--set`` of ``m
 - ``timing`` (``--mode``), ``seed`` (``--seed``), the plant's ``stop_after_s`` (``--time-limit-s``,
   simulated time), the logger's file ``DIR/<name>.mcap`` and its ``launch_config``.
 
-A run ends when the planner publishes ``converged`` (the launch files' ``stop_on_event``) or
-when the plant, at the time limit, publishes ``finished`` and ends (a required node ending
-ends the run). The launcher's output goes to
+A run ends when the planner publishes ``converged`` or ``gave_up`` (the launch files'
+``stop_on_event``: its progress supervision found no way closer to the goal, see
+nodes/planner/README.md) or when the plant, at the time limit, publishes ``finished`` and
+ends (a required node ending ends the run). The launcher's output goes to
 ``DIR/<name>.log``, one progress line per scenario to the terminal. Then every number of the
 table is read back from the MCAP files with the report module (``mmpc.tools.report``:
 ``load_run`` + ``summarize``, the plant's ground truth and the planner's ``solver_stats``),
@@ -24,6 +25,9 @@ agree. The paper's row (61 / 130 / 23.9 ms, all eight converged) is printed bene
 "converged" is the report's: at the end of the run the plant's true end-effector error is
 within ``--pos-tol-m`` (1 mm) and ``--ori-tol`` (E^theta 1e-5, eq. 16), the paper's thresholds;
 the settling time is the first time after which every ground-truth sample stays within both.
+A run that did not converge shows what the planner said instead of a bare "no": ``unreachable``
+(it gave up: ``gave_up``) or ``stuck`` (a ``stuck`` event, then the time limit during the
+recovery), from the report's ``planner_outcome``.
 The planner decides on its own feedback (the estimator's), which is why the launch files make
 its thresholds tighter (see launch_configs/common.yaml).
 
@@ -175,13 +179,20 @@ class ScenarioRun:
     seed: int
     exit_code: int | None = None  # the launcher's (0 clean, 1 a node failed, 2 invalid file)
     wall_s: float | None = None
-    stop: str = ""  # "converged t=64.05s", "time limit", "exit 1", "interrupted"
+    stop: str = ""  # "converged t=64.05s", "gave up t=33.0s", "time limit", "exit 1", "interrupted"
     summary: dict | None = None  # mmpc.tools.report.RunSummary as a dict (None: no readable log)
     error: str | None = None  # why there is no summary
 
     @property
     def converged(self) -> bool:
         return bool(self.summary and self.summary["converged"])
+
+    @property
+    def outcome(self) -> str:
+        """The table's converged column: yes, or what the planner said (unreachable, stuck), else no."""
+        if self.converged:
+            return "yes"
+        return (self.summary or {}).get("planner_outcome") or "no"
 
     @property
     def ok(self) -> bool:
@@ -220,9 +231,9 @@ def read_events(mcap_path: Path) -> list[str]:
 def _stop_reason(events: list[str], exit_code: int | None) -> str:
     for e in events:
         word, _, detail = e.partition(" ")
-        if word == "converged":
+        if word in ("converged", "gave_up"):
             t = next((d for d in detail.split() if d.startswith("t=")), "")
-            return f"converged {t}".strip()
+            return f"{word.replace('_', ' ')} {t}".strip()
     if any(e.split(" ", 1)[0] == "finished" for e in events):
         return "time limit"
     return f"exit {exit_code}"
@@ -322,7 +333,7 @@ def _progress_text(r: ScenarioRun) -> str:
     if r.summary is None:
         return f"{r.stop}, {r.error}; {wall}"
     s = r.summary
-    verdict = "converged" if r.converged else "NOT converged"
+    verdict = "converged" if r.converged else f"NOT converged ({r.outcome})" if r.outcome != "no" else "NOT converged"
     return (f"{verdict} ({r.stop}), e_p {_mm(s['final_position_error_m'])} mm, E^theta "
             f"{_num(s['final_orientation_error'], '.1e')}, {s['solves']} solves; {wall} -> {r.mcap}")
 
@@ -347,7 +358,7 @@ def _row(r: ScenarioRun) -> list[str]:
     if s is None:
         return [r.name, r.timing, "no", "n/a", "n/a", "n/a", "n/a", "n/a", "n/a", "n/a", "n/a", r.stop,
                 _num(r.wall_s, ".0f")]
-    return [r.name, r.timing, "yes" if r.converged else "no", _num(s["settling_time_s"], ".1f"),
+    return [r.name, r.timing, r.outcome, _num(s["settling_time_s"], ".1f"),
             _mm(s["final_position_error_m"]), _num(s["final_orientation_error"], ".1e"),
             _num(s["solve_time_mean_s"], ".1f", 1e3), _num(s["solve_time_max_s"], ".1f", 1e3),
             _num(s["solve_time_std_s"], ".1f", 1e3), _num(s["deadline_misses"], "d"),
@@ -374,6 +385,8 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
     if lost:
         lines.append("Messages lost (logger sequence gaps): " + ", ".join(lost) + ".")
     for r in results:
+        if r.outcome in ("stuck", "unreachable"):
+            lines.append(f"{r.name}: {r.outcome}: {r.summary['planner_outcome_detail']}")
         if r.error:
             lines.append(f"{r.name}: {r.error}")
     return "\n".join(lines) + "\n"
@@ -381,7 +394,8 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
 
 def results_json(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL) -> dict:
     return {"pos_tol_m": pos_tol_m, "ori_tol": ori_tol, "paper": asdict(PAPER),
-            "converged": sum(r.converged for r in results), "runs": [{**asdict(r), "converged": r.converged} for r in results]}
+            "converged": sum(r.converged for r in results),
+            "runs": [{**asdict(r), "converged": r.converged, "outcome": r.outcome} for r in results]}
 
 
 # --------------------------------------------------------------------------- command line

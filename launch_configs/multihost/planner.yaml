@@ -8,7 +8,7 @@ description: "two hosts, planner side (planner), mTLS + ACL"
 security:
   certs_dir: ~/.config/mmpc/certs
 router: {mode: external, endpoint: "tls/198.18.0.1:7447", ready_timeout_s: 30}
-stop_on_event: [converged]
+stop_on_event: [converged, gave_up]
 nodes:
   logger: {enabled: false}     # on the robot's host
   estimator: {enabled: false}

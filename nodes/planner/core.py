@@ -58,7 +58,7 @@ from mmpc.nmpc.backends import Status
 from mmpc.nmpc.closed_loop import integrate_base_pose
 from mmpc.nmpc.controller import Fallback, MeasuredState, Nmpc, NmpcResult
 from mmpc.planner.params import PlannerParams
-from mmpc.planner.progress import ProgressEvent, ProgressSample, ProgressSupervisor
+from mmpc.planner.progress import HELD_STATUS, HELD_TEXT, ProgressEvent, ProgressSample, ProgressSupervisor
 
 __all__ = ["PlannerCore", "Goal", "StateSnapshot", "ReferenceVerdict", "Skipped", "PlannerStep", "Controller",
            "EARLY_FRACTION_OF_TAU", "HELD_STATUS", "stage_cost"]
@@ -69,10 +69,6 @@ NS_PER_S = 1_000_000_000
 EARLY_FRACTION_OF_TAU = 0.1
 #: The latency compensation uses the median of this many last state-to-release times.
 LATENCY_WINDOW = 15
-#: ``PlannerStep.status`` of a period answered with the zero command without a solve: the
-#: planner gave up on the goal and holds the robot at rest (negative: no backend's status).
-HELD_STATUS = -1
-HELD_TEXT = "not solved: gave up on this goal, holding the robot at rest (zero command)"
 
 
 # --------------------------------------------------------------------------- inputs

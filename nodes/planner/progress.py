@@ -39,9 +39,13 @@ import numpy as np
 from mmpc.errors import ConfigError
 from mmpc.model.pose import rotation_angle
 
-__all__ = ["ProgressParams", "ProgressSample", "ProgressEvent", "ProgressSupervisor", "Phase"]
+__all__ = ["HELD_STATUS", "HELD_TEXT", "ProgressParams", "ProgressSample", "ProgressEvent", "ProgressSupervisor", "Phase"]
 
 NS_PER_S = 1_000_000_000
+#: ``SolverStats.status`` of a period answered with the zero command without a solve: the
+#: planner gave up on the goal and holds the robot at rest (negative: no backend's status).
+HELD_STATUS = -1
+HELD_TEXT = "not solved: gave up on this goal, holding the robot at rest (zero command)"
 Phase = Literal["progressing", "recovering", "gave_up", "converged", "off"]
 
 
