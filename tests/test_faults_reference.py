@@ -138,3 +138,80 @@ def test_unreachable_goals_rejected_outside_the_box_settled_short_inside(tmp_pat
     if not (near and p_final[2] > reach - 0.1 and tool_z_down < -0.99):
         pytest.xfail(f"{LOCAL_MINIMUM}: stopped at {np.round(p_final, 3).tolist()}, tool_z_down {tool_z_down:.3f}, "
                      f"reach {reach:.3f} m (every constraint held)")
+
+
+# --------------------------------------------------------------------------- a goal it cannot get closer to
+BLOCKED_TIME_LIMIT_S = 75.0  # simulated: the run goes on past gave_up to see the robot held at rest
+STUCK_WITHIN_S = 60.0        # simulated: settle (< 15 s here) + progress.stuck_after_s (15 s), with margin
+ARM_AT_REST_RAD_S, WHEELS_AT_REST_RAD_S = 1e-3, 1e-2
+
+
+def _event_t_s(text: str) -> float:
+    return float(next(w for w in text.split() if w.startswith("t="))[2:-1])
+
+
+def test_a_goal_beyond_reach_in_lockstep_is_stuck_then_unreachable_held_at_rest(tmp_path, robot_name):
+    """The shipped settings (launch_configs/common.yaml) with TARGET as the scenario's goal, run by
+    ``mmpc scenarios``' engine: the planner says ``stuck`` within a bounded time, tries its
+    recovery, gives up once, holds the robot at rest with zero commands every period, and the
+    table says ``unreachable``; every plant constraint holds, the watchdog never trips."""
+    import sys
+
+    import yaml
+    from helpers_e2e import log_tail, plant_violation_episodes, read_log, stamp_ns, time_ns
+
+    from mmpc.paths import LAUNCH_DIR
+    from mmpc.planner.params import PlannerParams
+    from mmpc.planner.progress import HELD_STATUS
+    from mmpc.tools.scenarios import RunRequest, run_scenarios
+
+    from helpers_faults import SHORT_SCENARIO
+
+    path = tmp_path / "blocked.yaml"
+    path.write_text(yaml.safe_dump({
+        "include": str(LAUNCH_DIR / "common.yaml"), "robot": robot_name, "description": "beyond reach",
+        "stop_on_event": ["converged"],  # not gave_up: the run goes on to show the robot held at rest
+        "scenario": {**SHORT_SCENARIO, "reference_pose_zyx": list(TARGET)}}, sort_keys=False))
+    [r] = run_scenarios([RunRequest("blocked", path)], tmp_path / "out", time_limit_s=BLOCKED_TIME_LIMIT_S,
+                        figures=False, progress=sys.stdout)
+    why = f"{r.stop}; launcher output:\n{log_tail(r.log)}"
+    assert r.exit_code == 0, why
+    assert r.outcome == "unreachable" and r.stop.startswith("gave up"), why
+    log = read_log(r.mcap)
+    events = [m.data for _, m in log["/events"]]
+    progress = [e for e in events if e.split(" ", 1)[0] in ("stuck", "recovered", "gave_up")]
+    assert [e.split(" ", 1)[0] for e in progress] == ["stuck", "gave_up"], progress
+    stuck, gave_up = progress
+    p = PlannerParams().progress
+    assert _event_t_s(stuck) <= STUCK_WITHIN_S, stuck
+    assert _event_t_s(gave_up) - _event_t_s(stuck) == pytest.approx(p.recovery_s, abs=NmpcConfig.tau_s + 1e-6)
+    assert "reason=at rest" in stuck and "closest_position_error_m=" in gave_up
+    assert not [e for e in events if e.startswith(("converged", "watchdog"))], events
+    # held at rest: a zero command for every control instant after gave_up, solver_stats say held
+    t0_ns = time_ns(log["/solver_stats"][0][1].state_stamp)
+    t_gave_ns = t0_ns + round(_event_t_s(gave_up) * 1e9)
+    after = [m for _, m in log["/cmd"] if time_ns(m.state_stamp) > t_gave_ns]
+    tau_ns = round(NmpcConfig.tau_s * 1e9)
+    assert len(after) >= round((BLOCKED_TIME_LIMIT_S - _event_t_s(gave_up)) * 1e9 / tau_ns) - 2
+    assert all(not np.any(m.base_twist) and not np.any(m.joint_velocities) for m in after)
+    assert all(m.status == HELD_STATUS for _, m in log["/solver_stats"] if time_ns(m.state_stamp) > t_gave_ns)
+    rest = [m for _, m in log["/joint_states"] if stamp_ns(m.header) > t_gave_ns + tau_ns]
+    assert rest
+    for m in rest:
+        v = np.abs(np.asarray(m.velocity, float))
+        arm = np.array([x for x, n in zip(v, m.name) if n.startswith("wam_")])
+        wheels = np.array([x for x, n in zip(v, m.name) if not n.startswith("wam_")])
+        assert arm.max() < ARM_AT_REST_RAD_S and wheels.max() < WHEELS_AT_REST_RAD_S, (stamp_ns(m.header), v)
+    ee = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                   for _, m in log["/ground_truth/ee_pose"] if stamp_ns(m.header) > t_gave_ns + tau_ns])
+    assert np.max(np.linalg.norm(ee - ee[-1], axis=1)) < 1e-3
+    # the planner's diagnostics: WARN while it recovered, ERROR once it gave up
+    levels = [st.level for _, m in log["/diagnostics"] for st in m.status if st.name.endswith(": progress")]
+    assert 1 in levels and levels[-1] == 2, levels
+    # every constraint kept at the plant, on the way and at rest
+    violations = plant_violation_episodes(log)
+    assert violations and not any(violations.values()), violations
+    assert r.summary["constraint_violations"] == 0
+    report_line("reference inside the box, beyond reach (lockstep, shipped settings)",
+                stuck_at=f"{_event_t_s(stuck):.2f} s", gave_up_at=f"{_event_t_s(gave_up):.2f} s",
+                final_position_error=f"{r.summary['final_position_error_m']:.3f} m", violations=0)
