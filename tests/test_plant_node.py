@@ -19,6 +19,7 @@ from mmpc.model.mecanum import scale_to_wheel_limit
 from mmpc.model.robot import cached_robot
 from mmpc.msgs import codec, topics
 from mmpc.plant.core import InitialState
+from mmpc.plant.params import PlantParams
 from mmpc.runtime.testing import diagnostics_values
 
 pytestmark = pytest.mark.slow
@@ -26,6 +27,7 @@ pytestmark = pytest.mark.slow
 START = {"initial_base_pose": [1.0, -0.5, 0.4], "initial_q": [0.0, 0.5, 0.0, 1.0, 0.0, 0.5, 0.0]}
 TAU_S = 0.15
 WATCHDOG_S = 2 * TAU_S
+JOINT_STATE_RATE_HZ = PlantParams().joint_state_rate_hz
 
 
 def command(state_stamp_ns: int, u=(0.0, 0.0, 0.0), qdot=(0.0,) * 7, stamp_ns: int | None = None):
@@ -188,8 +190,22 @@ def test_realtime_commands_watchdog_nan_and_description(start_node, test_session
     test_session.wait_for_diagnostics(
         lambda s: s.name.endswith(": drives") and diagnostics_values(s).get("commands.rejected.stale") == "1", 5.0)
 
+    # one more valid command (the watchdog may have fired during the waits above), then
     # silence: every speed is zero in the joint states stamped after the watchdog + one period
     # (0.5 s margin for the last command's way to the plant; stamps are wall-anchored)
+    for _ in range(20):  # answering the newest joint state (one that aged on a loaded machine is refused)
+        inbox.drain()
+        js = test_session.wait_for("joint_states", timeout=5.0)
+        test_session.publish("cmd", command(js.stamp_ns, qdot=(0.2, 0, 0, 0, 0, 0, 0), stamp_ns=time.time_ns()))
+        try:
+            test_session.wait_for_diagnostics(lambda s: s.name.endswith(": drives") and "watchdog" not in s.message,
+                                              0.5)
+            break
+        except TimeoutError:
+            continue
+    else:
+        pytest.fail("no command accepted to re-arm the watchdog")
+    test_session.subscribe("diagnostics").drain()
     t_last_ns = time.time_ns()
     time.sleep(WATCHDOG_S + TAU_S + 0.5 + 0.3)
     later = [rx for rx in inbox.drain() if rx.stamp_ns > t_last_ns + (WATCHDOG_S + TAU_S + 0.5) * 1e9]
@@ -197,6 +213,14 @@ def test_realtime_commands_watchdog_nan_and_description(start_node, test_session
     for rx in later:
         np.testing.assert_allclose(rx.msg.velocity, 0.0, atol=1e-4)
     test_session.wait_for_event("watchdog", timeout=5.0)
+    # ... and its WARN went out with the physics step at which it fired, not at the next status
+    # refresh (0.2 s) or diagnostics slot: stamps are the plant's clock, which moves with its
+    # samples (every 1/joint_state_rate_hz), so the status is at most one sample period after the trip
+    warned = test_session.wait_for("diagnostics", 5.0, lambda rx: any(
+        st.name.endswith(": drives") and "watchdog" in st.message for st in rx.msg.status))
+    drives = next(st for st in warned.msg.status if st.name.endswith(": drives"))
+    trip_ns = round(float(diagnostics_values(drives)["watchdog.last_trip_s"]) * 1e9)
+    assert -1e9 / JOINT_STATE_RATE_HZ - 1e6 <= warned.stamp_ns - trip_ns <= 1e9 / 240 + 1e6, warned.stamp_ns - trip_ns
     # the clock and the fixes keep flowing
     assert test_session.subscribe("clock").latest().stamp_ns > t_last_ns
     fix = test_session.wait_for("base_pose_fix", timeout=5.0)

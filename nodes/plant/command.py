@@ -52,6 +52,7 @@ class CommandGate:
     fallbacks: int = 0
     watchdog_trips: int = 0
     watchdog_active: bool = False            # True while zero speeds are forced after silence
+    last_trip_ns: int | None = None          # sim time of the step at which it last fired
 
     def submit(self, cmd: Command, now_ns: int, awaited_state_ns: int | None = None) -> str | None:
         """Accept ``cmd`` at sim time ``now_ns`` or return the reason (a key of REJECT_REASONS).
@@ -97,6 +98,7 @@ class CommandGate:
             if not self.watchdog_active:
                 self.watchdog_active = True
                 self.watchdog_trips += 1
+                self.last_trip_ns = now_ns
             return None
         return self.last_applied
 

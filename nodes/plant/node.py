@@ -5,7 +5,8 @@ Declared in one place (``setup``):
 - publishes ``clock``, ``robot_description`` (latched: once at start, and to every ``get``),
   ``joint_states``, ``base_pose_fix``, ``ground_truth/base_pose``, ``ground_truth/ee_pose``,
   ``diagnostics`` (by the runtime: statuses ``<instance>: drives`` and
-  ``<instance>: constraints``) and ``events`` (``watchdog`` when it trips); in realtime the
+  ``<instance>: constraints``) and ``events`` (``watchdog`` when it trips: event and WARN status
+  go out between the physics step at which it fired and the next one); in realtime the
   ``drives`` status carries ``state_to_command_arrival_us_p50/_p99``: the whole loop's latency,
   from a joint state's stamp to the arrival of the command answering it (wall clock);
 - subscribes ``cmd`` (pulled by the timing loop, never in a callback);
@@ -156,7 +157,13 @@ class PlantNode(Node):
         return set(self.sim_params.lockstep_wait_for) <= self._alive
 
     def between_steps(self) -> None:
-        self._refresh_status()
+        if self.sim.gate.watchdog_trips > self._reported_trips:
+            # the watchdog fired in the step just taken: its event and WARN go out now, not at the
+            # next status refresh (up to STATUS_PERIOD_S later) nor after the runtime's 0.1 s spacing
+            self._refresh_status(force=True)
+            self._publish_diagnostics()
+        else:
+            self._refresh_status()
         self.spin_once()
 
     # ------------------------------------------------------------------ diagnostics
@@ -183,6 +190,8 @@ class PlantNode(Node):
             level, msg = diag.OK, "following commands"
         drives = {k: v for k, v in st.items() if not k.startswith("violation.")}
         drives.update(self.stats.as_status())
+        if g.last_trip_ns is not None:
+            drives["watchdog.last_trip_s"] = f"{(self.epoch_ns + g.last_trip_ns) * 1e-9:.4f}"  # on the wire's time
         if self._loop_latency_us:
             a = np.fromiter(self._loop_latency_us, float)
             drives.update({"state_to_command_arrival_us_p50": f"{np.percentile(a, 50):.0f}",
