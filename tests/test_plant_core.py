@@ -248,8 +248,11 @@ def test_sample_rates_and_stamps(robot):
         js = [o.joint_state.stamp_ns for o in outs if o.joint_state is not None]
         fixes = [(o.t_ns, f.stamp_ns) for o in outs for f in o.base_fixes]
         instants = [o.t_ns for o in outs if o.control_instant]
-        # 100 Hz grid over [0, 1] s (101 samples) plus control instants off the grid (none at tau = 0.15 s)
-        assert len(js) == 101 and js == sorted(set(js))
+        # the 120 Hz grid over [0, 1] s (121 samples, every 2 physics steps), evenly spaced, and the
+        # control instants on it (tau = 0.15 s = 18 samples)
+        assert PlantParams().joint_state_rate_hz == 120.0
+        assert len(js) == 121 and js == sorted(set(js))
+        assert set(np.diff(js)) <= {8_333_333, 8_333_334}
         assert set(instants) <= set(js)
         assert instants == [round(k * 0.15e9) for k in range(7)]
         # 10 Hz fixes stamped at sampling, published 50 ms later; the last 50 ms still in the pipe
@@ -262,7 +265,7 @@ def test_lockstep_joint_states_only_at_control_instants(robot):
         outs = [sim.measure()] + [o for _ in range(3) for o in sim.step_period()]
         js = [o.joint_state.stamp_ns for o in outs if o.joint_state is not None]
         assert js == [round(k * 0.15e9) for k in range(4)]
-        assert sum(o.ee_truth is not None for o in outs) > 40  # ground truth keeps its 100 Hz
+        assert sum(o.ee_truth is not None for o in outs) == 3 * 18 + 1  # ground truth keeps its 120 Hz
 
 
 def test_fix_noise_has_the_shared_standard_deviations(robot):
@@ -395,15 +398,24 @@ def test_a_speed_overshoot_is_a_saturated_drive_and_rigid_body_dynamics(robot):
     assert max_err < 1e-3, max_err
 
 
+@pytest.mark.parametrize("rate_hz", [100.0, 90.0, 500.0])
+def test_a_sample_rate_that_is_not_a_whole_number_of_physics_steps_is_refused(rate_hz):
+    from mmpc.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="joint_state_rate_hz.*whole number of physics steps"):
+        PlantParams(joint_state_rate_hz=rate_hz)
+    assert PlantParams(joint_state_rate_hz=80.0).joint_state_rate_hz == 80.0  # 3 steps
+
+
 def test_manipulability_is_checked_at_the_joint_state_rate(robot):
     q_up = (0.0,) * 7  # straight up: singular, det(J J^T) = 0
     with make(robot, start=InitialState(0.0, 0.0, 0.0, q_up), manipulability_min=1e-6) as sim:
         assert robot.manipulability(q_up) < 1e-12
         run(sim, 0.1)
         st = sim.status()
-        assert st["violation.manipulability.steps"] == 11  # the 100 Hz grid 0, 10, ..., 100 ms
+        assert st["violation.manipulability.steps"] == 13  # the 120 Hz grid 0, 8.33, ..., 100 ms
         assert st["violation.manipulability.episodes"] == 1
-        assert st["violation.manipulability.time_s"] == pytest.approx(0.11)
+        assert st["violation.manipulability.time_s"] == pytest.approx(13 / 120)
     with make(robot, manipulability_min=1e-6) as sim:  # the bent posture is regular
         run(sim, 0.1)
         assert sim.status()["violation.manipulability.steps"] == 0

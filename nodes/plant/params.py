@@ -39,8 +39,9 @@ class PlantParams:
     max_command_age_s: float | None = None  # a command answering a state (or stamped) older than this
                                          # is rejected; None -> watchdog_s (2 tau_s by default)
     traction_coeff: float = 0.4          # base force limit = traction_coeff * total mass * g (see README)
-    joint_state_rate_hz: float = 100.0   # joint_states and ground truth, plus one at every control instant;
-                                         # lockstep: joint_states only at the control instants (see README)
+    joint_state_rate_hz: float = 120.0   # joint_states and ground truth, plus one at every control instant;
+                                         # lockstep: joint_states only at the control instants (see README);
+                                         # a whole number of physics steps apart (240 Hz / 2: every 8.33 ms)
     fix_rate_hz: float = 10.0            # absolute base-pose fix (localization) rate
     fix_latency_s: float = 0.0           # a fix sampled at t is published at t + latency, stamped t
     seed: int = 0                        # sensor-noise RNG seed; the node takes it from the launch seed
@@ -73,6 +74,12 @@ class PlantParams:
             raise ConfigError("plant params 'initial_base_pose'/'initial_q': give both or neither")
         if (self.ee_box_lower_m is None) != (self.ee_box_upper_m is None):
             raise ConfigError("plant params 'ee_box_lower_m'/'ee_box_upper_m': give both or neither")
+        for name in ("joint_state_rate_hz", "fix_rate_hz"):  # evenly spaced samples, not 8.33 / 12.5 ms
+            steps = 1.0 / (getattr(self, name) * self.physics_dt_s)
+            if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+                raise ConfigError(f"plant param {name!r}: {getattr(self, name)!r} Hz is not a whole number of "
+                                  f"physics steps (physics_dt_s={self.physics_dt_s}: {1.0 / self.physics_dt_s:g} Hz "
+                                  f"/ {getattr(self, name)!r} Hz = {steps:.6g}); e.g. 120 or 80 Hz at 240 Hz")
         ratio = self.tau_s / self.physics_dt_s
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ConfigError(f"plant params: tau_s={self.tau_s} must be a whole number of physics_dt_s="
