@@ -1,7 +1,9 @@
 """Process faults of the running stack: a node killed, a node frozen, the logger killed.
 
-Each test runs ``mmpc launch`` (realtime: the faults happen on the wall clock, as in the
-field) with a recorder beside it, injects the fault, and checks what an engineer
+Each test runs ``mmpc launch`` on the shipped ``launch_configs/realtime.yaml`` (realtime: the
+faults happen on the wall clock, as in the field; its restart policies are the ones under
+test, not overrides: only the scenario, the convergence thresholds, the log's path and the
+stop event are the test's) with a recorder beside it, injects the fault, and checks what an engineer
 responsible for the robot's safety expects: the robot comes to a stop on its own, crosses
 no joint or workspace limit while stopping, and the loop recovers when the node is back.
 Each test prints a ``FAULT-TABLE`` line with the measured times (``pytest -s``; or set
@@ -21,6 +23,8 @@ from helpers_faults import (LOOSE_CONVERGENCE, Stack, ee_box_violations, first_s
 from mmpc.model.robot import RobotModel
 from mmpc.msgs import codec
 from mmpc.nmpc.config import NmpcConfig
+from mmpc.paths import LAUNCH_DIR
+from mmpc.runtime.launch_file import load_launch_file
 
 pytestmark = pytest.mark.slow
 
@@ -29,7 +33,7 @@ WATCHDOG_NS = 2 * TAU_NS  # the plant's default (PlantParams.watchdog_s = None -
 #: After the watchdog commands zero, the drives need a moment to brake: the base's traction
 #: limit (0.4 g) stops 0.3 m/s in ~0.08 s; the arm's velocity servos stop at once. Allowed:
 STOPPING_NS = 100_000_000
-#: A joint state can be this late (100 Hz stream + one control instant).
+#: A joint state can be this late (120 Hz stream + one control instant).
 SAMPLE_NS = 10_000_000
 RECORDED = ["cmd", "joint_states", "events", "diagnostics", "ground_truth/ee_pose", "robot_state", "solver_stats"]
 
@@ -39,16 +43,24 @@ def robot_model():
     return RobotModel.load()
 
 
-def _planner(**extra) -> dict:
-    return {"restart": "on-failure", "max_restarts": 2, "restart_backoff_s": 0.2,
-            "params": {"convergence": LOOSE_CONVERGENCE}, **extra}
+SHIPPED = LAUNCH_DIR / "realtime.yaml"
 
 
 def _stack(tmp_path, robot, **nodes) -> Stack:
-    spec = {"plant": {}, "estimator": {"restart": "on-failure", "max_restarts": 2, "restart_backoff_s": 0.2},
-            "planner": _planner()}
-    spec.update(nodes)
-    return Stack.start(tmp_path, robot, spec, extra={"duration_s": 170})
+    """The shipped realtime file with the test's short scenario (helpers_faults), loose convergence,
+    the log in tmp_path and no stop event (the test ends the run); ``nodes`` adds to that."""
+    spec = {"logger": {"params": {"out": str(tmp_path / "run.mcap")}}, "plant": {}, "estimator": {},
+            "planner": {"params": {"convergence": LOOSE_CONVERGENCE}}}
+    for name, entry in nodes.items():
+        spec[name] = {**spec.get(name, {}), **entry}
+    assert not any("restart" in k for entry in spec.values() for k in entry), "the shipped file's policy is under test"
+    return Stack.start(tmp_path, robot, spec, extra={"include": str(SHIPPED), "duration_s": 170, "stop_on_event": []})
+
+
+def _restart_policy(stack: Stack, instance: str) -> tuple[str, int]:
+    """(restart, max_restarts) of a node in the launch file the stack ran (i.e. the shipped one's)."""
+    entry = next(n.entry for n in load_launch_file(stack.path).nodes if n.name == instance)
+    return entry.restart, entry.max_restarts
 
 
 def _check_safe(rec, model) -> None:
@@ -81,6 +93,7 @@ def _stop_window(rec, last_cmd, resumed):
 
 def test_planner_killed_mid_motion_robot_stops_and_the_restart_converges(tmp_path, robot_name, robot_model):
     stack = _stack(tmp_path, robot_name)
+    assert _restart_policy(stack, "planner")[0] == "on-failure"  # from launch_configs/common.yaml
     try:
         rec = stack.recorder(RECORDED)
         _wait_motion(rec, stack)
@@ -111,8 +124,9 @@ def test_planner_killed_mid_motion_robot_stops_and_the_restart_converges(tmp_pat
 
 
 def test_estimator_killed_planner_stops_commanding_and_says_so(tmp_path, robot_name, robot_model):
-    # restarted after 1 s: long enough for the planner to notice (the estimator itself starts in < 1 s)
-    stack = _stack(tmp_path, robot_name, estimator={"restart": "on-failure", "max_restarts": 2, "restart_backoff_s": 1.0})
+    # restarted after 1 s (the shipped restart_backoff_s): long enough for the planner to notice
+    stack = _stack(tmp_path, robot_name)
+    assert _restart_policy(stack, "estimator")[0] == "on-failure"
     try:
         rec = stack.recorder(RECORDED)
         _wait_motion(rec, stack)
