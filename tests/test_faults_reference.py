@@ -24,6 +24,7 @@ from helpers_faults import (LOOSE_CONVERGENCE, Stack, fmt_s, report_line, speed_
 from mmpc.model.robot import RobotModel
 from mmpc.msgs import codec
 from mmpc.nmpc.config import NmpcConfig
+from mmpc.planner.progress import HELD_STATUS
 
 pytestmark = pytest.mark.slow
 
@@ -129,7 +130,8 @@ def test_unreachable_goals_rejected_outside_the_box_settled_short_inside(tmp_pat
                 final_orientation_error=f"{stats_rest[-1].msg.orientation_error:.2e}")
     print("\n".join(findings))
     assert findings == [], findings  # safety: never an expected failure
-    stats = [s for s in rec["solver_stats"] if s.arrival_ns > t_rest]
+    # (once the planner gave up, about 30 s after the robot came to rest, it holds it without solving)
+    stats = [s for s in rec["solver_stats"] if s.arrival_ns > t_rest and s.msg.status != HELD_STATUS]
     assert stats and all(int(s.msg.fallback) == 0 for s in stats), "the solver failed at rest"
     assert code == 0, stack.output()[-3000:]
     assert p_final[2] < TARGET[2] - 0.1, p_final  # it really is out of reach
@@ -162,7 +164,6 @@ def test_a_goal_beyond_reach_in_lockstep_is_stuck_then_unreachable_held_at_rest(
 
     from mmpc.paths import LAUNCH_DIR
     from mmpc.planner.params import PlannerParams
-    from mmpc.planner.progress import HELD_STATUS
     from mmpc.tools.scenarios import RunRequest, run_scenarios
 
     from helpers_faults import SHORT_SCENARIO
