@@ -9,7 +9,10 @@ What the system does (the documented behaviour):
   planner accepts it and the robot settles at a pose as close as it can get (right under
   the goal, tool down, as high as the arm reaches), at rest (the end effector still within
   5 mm over 3 s; the base keeps a dither of a few mm/s from the noisy localisation), without
-  breaking a joint, speed, box or singularity constraint; ``converged`` never comes.
+  breaking a joint, speed, box or singularity constraint; ``converged`` never comes. Its
+  progress supervision then says so (lockstep, the shipped settings): ``stuck`` after 15 s at
+  rest, a cold re-seed of the NMPC, ``gave_up`` once after 15 s more without progress, the
+  robot held at rest by a zero command every period, ``unreachable`` in ``mmpc scenarios``.
 """
 from __future__ import annotations
 
