@@ -10,17 +10,18 @@ succeeded and why not, the measured end-effector pose) and gets back what happen
   ``stuck_moving_after_s`` while it moves without getting closer. Progress: an error that is
   not yet within its convergence threshold reaches a new best at least ``min_improvement_rel``
   below its best when the window started (relative, so slow exponential approaches count:
-  5 % in 15 s allows a time constant of up to about 5 minutes), or both errors are within
-  their thresholds (the convergence hold is running). The event asks for a recovery: the
+  5 % in 15 s allows a time constant of up to about 5 minutes), or, for the position, at
+  least ``min_improvement_m`` below (a slow approach from far away), or both errors are
+  within their thresholds (the convergence hold is running). The event asks for a recovery: the
   NMPC is re-seeded cold (``Nmpc.reset()``: the next solve starts from a new first guess:
   the measured state repeated, with the half-turn seed where it applies, instead of the
   warm start that led here), and ``recovery_s`` of simulated time is given to it;
 - ``recovered``: during the recovery an error made progress against the bests at the stuck
   event: back to normal supervision (``max_recoveries`` a goal);
 - ``gave_up``: the recovery made no progress within ``recovery_s`` (or none is left): once a
-  goal, with the closest errors reached and why; from then on :attr:`ProgressSupervisor.holding`
-  is True and the planner holds the robot at rest (zero commands each period) until a new goal
-(:meth:`ProgressSupervisor.holds`).
+  goal, with the closest errors reached and why; from then on :meth:`ProgressSupervisor.holds`
+  is True for that goal and the planner holds the robot at rest (zero commands each period)
+  until a new goal.
 
 A new goal (``goal_version``) starts the supervision afresh; once the planner reports
 convergence for a goal nothing more is said about it. Times are the samples' stamps
