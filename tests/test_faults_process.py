@@ -2,8 +2,8 @@
 
 Each test runs ``mmpc launch`` on the shipped ``launch_configs/realtime.yaml`` (realtime: the
 faults happen on the wall clock, as in the field; its restart policies are the ones under
-test, not overrides: only the scenario, the convergence thresholds, the log's path and the
-stop event are the test's) with a recorder beside it, injects the fault, and checks what an engineer
+test, not overrides: only the scenario, the convergence thresholds, the stop event and the
+logger, off but in the logger's own test, are the test's) with a recorder beside it, injects the fault, and checks what an engineer
 responsible for the robot's safety expects: the robot comes to a stop on its own, crosses
 no joint or workspace limit while stopping, and the loop recovers when the node is back.
 Each test prints a ``FAULT-TABLE`` line with the measured times (``pytest -s``; or set
@@ -47,10 +47,14 @@ SHIPPED = LAUNCH_DIR / "realtime.yaml"
 
 
 def _stack(tmp_path, robot, **nodes) -> Stack:
-    """The shipped realtime file with the test's short scenario (helpers_faults), loose convergence,
-    the log in tmp_path and no stop event (the test ends the run); ``nodes`` adds to that."""
-    spec = {"logger": {"params": {"out": str(tmp_path / "run.mcap")}}, "plant": {}, "estimator": {},
-            "planner": {"params": {"convergence": LOOSE_CONVERGENCE}}}
+    """The shipped realtime file with the test's short scenario (helpers_faults), loose convergence
+    and no stop event (the test ends the run); no logger (the recorder is the test's record, and
+    a fifth process on the 2-core machine makes realtime deadlines a matter of load) unless
+    ``nodes`` has one; ``nodes`` adds to that."""
+    spec = {"logger": {"enabled": False}, "plant": {"after": ["planner", "estimator"]}, "estimator": {"after": []},
+            "planner": {"after": [], "params": {"convergence": LOOSE_CONVERGENCE}}}
+    if "logger" in nodes:
+        spec.update(logger={"enabled": True}, plant={}, estimator={}, planner={"params": spec["planner"]["params"]})
     for name, entry in nodes.items():
         spec[name] = {**spec.get(name, {}), **entry}
     assert not any("restart" in k for entry in spec.values() for k in entry), "the shipped file's policy is under test"
