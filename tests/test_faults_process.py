@@ -24,6 +24,7 @@ from mmpc.model.robot import RobotModel
 from mmpc.msgs import codec
 from mmpc.nmpc.config import NmpcConfig
 from mmpc.paths import LAUNCH_DIR
+from mmpc.plant.params import PlantParams
 from mmpc.runtime.launch_file import load_launch_file
 
 pytestmark = pytest.mark.slow
@@ -33,8 +34,8 @@ WATCHDOG_NS = 2 * TAU_NS  # the plant's default (PlantParams.watchdog_s = None -
 #: After the watchdog commands zero, the drives need a moment to brake: the base's traction
 #: limit (0.4 g) stops 0.3 m/s in ~0.08 s; the arm's velocity servos stop at once. Allowed:
 STOPPING_NS = 100_000_000
-#: A joint state can be this late (120 Hz stream + one control instant).
-SAMPLE_NS = 10_000_000
+#: A joint state can be this late: one sample period of the plant's stream (80 Hz: 12.5 ms).
+SAMPLE_NS = round(1e9 / PlantParams().joint_state_rate_hz)
 RECORDED = ["cmd", "joint_states", "events", "diagnostics", "ground_truth/ee_pose", "robot_state", "solver_stats"]
 
 

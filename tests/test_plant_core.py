@@ -248,11 +248,11 @@ def test_sample_rates_and_stamps(robot):
         js = [o.joint_state.stamp_ns for o in outs if o.joint_state is not None]
         fixes = [(o.t_ns, f.stamp_ns) for o in outs for f in o.base_fixes]
         instants = [o.t_ns for o in outs if o.control_instant]
-        # the 120 Hz grid over [0, 1] s (121 samples, every 2 physics steps), evenly spaced, and the
-        # control instants on it (tau = 0.15 s = 18 samples)
-        assert PlantParams().joint_state_rate_hz == 120.0
-        assert len(js) == 121 and js == sorted(set(js))
-        assert set(np.diff(js)) <= {8_333_333, 8_333_334}
+        # the 80 Hz grid over [0, 1] s (81 samples, every 3 physics steps), evenly spaced, and the
+        # control instants on it (tau = 0.15 s = 12 samples)
+        assert PlantParams().joint_state_rate_hz == 80.0
+        assert len(js) == 81 and js == sorted(set(js))
+        assert set(np.diff(js)) == {12_500_000}
         assert set(instants) <= set(js)
         assert instants == [round(k * 0.15e9) for k in range(7)]
         # 10 Hz fixes stamped at sampling, published 50 ms later; the last 50 ms still in the pipe
@@ -265,7 +265,7 @@ def test_lockstep_joint_states_only_at_control_instants(robot):
         outs = [sim.measure()] + [o for _ in range(3) for o in sim.step_period()]
         js = [o.joint_state.stamp_ns for o in outs if o.joint_state is not None]
         assert js == [round(k * 0.15e9) for k in range(4)]
-        assert sum(o.ee_truth is not None for o in outs) == 3 * 18 + 1  # ground truth keeps its 120 Hz
+        assert sum(o.ee_truth is not None for o in outs) == 3 * 12 + 1  # ground truth keeps its 80 Hz
 
 
 def test_fix_noise_has_the_shared_standard_deviations(robot):
@@ -404,7 +404,7 @@ def test_a_sample_rate_that_is_not_a_whole_number_of_physics_steps_is_refused(ra
 
     with pytest.raises(ConfigError, match="joint_state_rate_hz.*whole number of physics steps"):
         PlantParams(joint_state_rate_hz=rate_hz)
-    assert PlantParams(joint_state_rate_hz=80.0).joint_state_rate_hz == 80.0  # 3 steps
+    assert PlantParams(joint_state_rate_hz=120.0).joint_state_rate_hz == 120.0  # 2 steps
 
 
 def test_manipulability_is_checked_at_the_joint_state_rate(robot):
@@ -413,9 +413,9 @@ def test_manipulability_is_checked_at_the_joint_state_rate(robot):
         assert robot.manipulability(q_up) < 1e-12
         run(sim, 0.1)
         st = sim.status()
-        assert st["violation.manipulability.steps"] == 13  # the 120 Hz grid 0, 8.33, ..., 100 ms
+        assert st["violation.manipulability.steps"] == 9  # the 80 Hz grid 0, 12.5, ..., 100 ms
         assert st["violation.manipulability.episodes"] == 1
-        assert st["violation.manipulability.time_s"] == pytest.approx(13 / 120)
+        assert st["violation.manipulability.time_s"] == pytest.approx(9 / 80)
     with make(robot, manipulability_min=1e-6) as sim:  # the bent posture is regular
         run(sim, 0.1)
         assert sim.status()["violation.manipulability.steps"] == 0

@@ -39,9 +39,9 @@ class PlantParams:
     max_command_age_s: float | None = None  # a command answering a state (or stamped) older than this
                                          # is rejected; None -> watchdog_s (2 tau_s by default)
     traction_coeff: float = 0.4          # base force limit = traction_coeff * total mass * g (see README)
-    joint_state_rate_hz: float = 120.0   # joint_states and ground truth, plus one at every control instant;
+    joint_state_rate_hz: float = 80.0   # joint_states and ground truth, plus one at every control instant;
                                          # lockstep: joint_states only at the control instants (see README);
-                                         # a whole number of physics steps apart (240 Hz / 2: every 8.33 ms)
+                                         # a whole number of physics steps apart (240 Hz / 3: every 12.5 ms)
     fix_rate_hz: float = 10.0            # absolute base-pose fix (localization) rate
     fix_latency_s: float = 0.0           # a fix sampled at t is published at t + latency, stamped t
     seed: int = 0                        # sensor-noise RNG seed; the node takes it from the launch seed
