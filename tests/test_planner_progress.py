@@ -210,3 +210,43 @@ def test_core_reseeds_on_stuck_then_holds_at_rest_without_solving_until_a_new_go
     k = periods(40)
     step = core.step(state(k), k * TAU_NS)
     assert not step.held and nmpc.solves == k_gave + 2
+
+
+# --------------------------------------------------------------------------- the replay tool on a log
+def _write_log(path, errors, failing):
+    """A log with the planner's solver_stats and the estimator's robot_state, one a period."""
+    from mmpc.logger.recorder import McapRecorder, RunInfo
+    from mmpc.msgs import codec, topics
+
+    with McapRecorder(path, RunInfo(robot="mm0", seed=1, urdf_path="", urdf_text="")) as rec:
+        log_ns = 1_000
+        for k, (e_p, bad) in enumerate(zip(errors, failing)):
+            stamp = 1_000_000_000 + k * TAU_NS
+            for name, msg in (
+                    ("robot_state", codec.new("mmpc_msgs/msg/RobotState", header=codec.header(stamp, "odom"),
+                                              p_world_ee=[0.0, 0.0, 0.5], theta_world_ee=list(np.eye(3).reshape(-1)))),
+                    ("solver_stats", codec.new("mmpc_msgs/msg/SolverStats", header=codec.header(stamp),
+                                               state_stamp=codec.ns_to_time(stamp), position_error_m=e_p,
+                                               orientation_error=1e-7, fallback=2 if bad else 0,
+                                               status=3 if bad else 0, status_text="qp failed" if bad else ""))):
+                log_ns += 1_000
+                att = codec.Attachment(k + 1, log_ns, bytes([len(name)]) * 16).to_bytes()
+                rec.record(topics.key(name, "mm0"), codec.encoding_for(topics.topic(name).type), att,
+                           codec.encode(msg), log_ns)
+
+
+def test_the_replay_tool_gives_the_events_the_planner_would_have_given(tmp_path):
+    from mmpc.paths import LAUNCH_DIR
+    from mmpc.tools.progress_replay import planner_settings, replay
+
+    progress, convergence = planner_settings(LAUNCH_DIR / "default.yaml")
+    assert convergence.position_threshold_m == P_THR and progress == ProgressParams()
+    n = periods(40)
+    _write_log(tmp_path / "failing.mcap", [0.25] * n, [True] * n)
+    _write_log(tmp_path / "slow.mcap", [0.25 * math.exp(-k * 0.15 / 60) for k in range(n)], [False] * n)
+    failing = replay(tmp_path / "failing.mcap", progress, convergence)
+    assert [e.split(" ", 1)[0] for e in failing["events"]] == ["stuck", "gave_up"]
+    assert "every solve failing for 15.0 s: 101 x 'qp failed'" in failing["events"][0]
+    assert failing["longest_without_progress_s"] == pytest.approx(30.0, abs=0.16)
+    slow = replay(tmp_path / "slow.mcap", progress, convergence)
+    assert slow["events"] == [] and slow["longest_without_progress_s"] < 4.0
