@@ -243,3 +243,15 @@ def test_contacts_at_the_plant_are_in_the_violations_column_of_both_tables(tmp_p
                tau_conv_s=2.0, n=40, rng=np.random.default_rng(2), plant_diagnostics=clean)
     row = summarize(load_run(tmp_path / "clean.mcap"))
     assert row.contact_episodes == 0 and row.contacts_worst_mm == {} and row.constraint_violations == 6
+
+
+def test_planner_outcome_is_the_progress_supervision_last_word_on_the_goal_in_force():
+    from mmpc.tools.report import planner_outcome
+
+    stuck = "stuck t=15.000s position_error_m=0.08 orientation_error=1e-07 goal=0 reason=at rest 80.0 mm"
+    gave = "gave_up t=30.000s position_error_m=0.08 orientation_error=1e-07 goal=0 reason=no progress"
+    assert planner_outcome(["recording x", "goal p=[..]"]) == (None, "")
+    assert planner_outcome([stuck]) == ("stuck", stuck.partition(" ")[2])
+    assert planner_outcome([stuck, "recovered t=17.0s ..."]) == (None, "")
+    assert planner_outcome([stuck, gave]) == ("unreachable", gave.partition(" ")[2])
+    assert planner_outcome([stuck, gave, "goal p=[1, 2, 3] m"]) == (None, "")  # a new goal afterwards
