@@ -22,9 +22,14 @@ def robot():
     return RobotModel.load("paper")
 
 
+#: The OCP before issues 13 and 18: hard rows, det(J J^T), no collision rows (what these tests
+#: pin down exactly; the soft and collision rows have their own tests below).
+PAPER_OCP = dict(soft_constraints=False, collision_avoidance=False, singularity_form="det")
+
+
 @pytest.fixture(scope="module")
 def ocp(robot):
-    return NmpcOcp(robot, NmpcConfig())
+    return NmpcOcp(robot, NmpcConfig(**PAPER_OCP))
 
 
 def random_w(ocp, rng):
@@ -67,7 +72,7 @@ def test_objective_equals_eq16(ocp):
 
     expected = sum(stage(X[k], cfg.Q_p_diag, cfg.Q_theta_diag) + U[k] @ (cfg.R_diag * U[k]) for k in range(ocp.N))
     expected += stage(X[ocp.N], cfg.S_p_diag, cfg.S_theta_diag)
-    ws, ps = ca.SX.sym("w", ocp.nw), ca.SX.sym("p", NP)
+    ws, ps = ca.SX.sym("w", ocp.nw), ca.SX.sym("p", ocp.np)
     f = ca.Function("f", [ws, ps], [ocp.objective(ws, ps)])
     assert float(f(w, p)) == pytest.approx(expected, rel=1e-12)
 
@@ -77,7 +82,7 @@ def test_constraints_in_stage_order_with_the_model(ocp):
     rng = np.random.default_rng(3)
     w = random_w(ocp, rng)
     nlp = ocp.nlp_sx()
-    g = np.asarray(ca.Function("g", [nlp["x"]], [nlp["g"]])(w)).ravel()
+    g = np.asarray(ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])(w, np.zeros(ocp.np))).ravel()
     X, U = ocp.unpack(w)
     f_mm = prediction_model("paper").f_mm_fn
     expected, lb = [], []
@@ -123,12 +128,13 @@ def test_compiled_linearisation_equals_symbolic(robot, ocp):
     """The real-time iteration's g and dg/dw (MX over compiled C) equal the SX NLP's: one NLP."""
     rti = RtiBackend(ocp, ocp.config)
     nlp = ocp.nlp_sx()
-    sx = ca.Function("sx", [nlp["x"]], [nlp["g"], ca.jacobian(nlp["g"], nlp["x"])])
+    sx = ca.Function("sx", [nlp["x"], nlp["p"]], [nlp["g"], ca.jacobian(nlp["g"], nlp["x"])])
     rng = np.random.default_rng(4)
+    p = np.zeros(ocp.np)
     for _ in range(3):
         w = random_w(ocp, rng)
-        g_c, J_c = rti._lin(w)
-        g_s, J_s = sx(w)
+        g_c, J_c = rti._lin(w, p)
+        g_s, J_s = sx(w, p)
         assert J_c.sparsity() == J_s.sparsity()
         np.testing.assert_allclose(g_c.full(), g_s.full(), rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(J_c.full(), J_s.full(), rtol=1e-10, atol=1e-12)

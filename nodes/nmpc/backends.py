@@ -30,7 +30,7 @@ import numpy as np
 from mmpc.errors import SolverError
 from mmpc.nmpc.codegen import CompileInfo, compile_functions
 from mmpc.nmpc.config import NmpcConfig
-from mmpc.nmpc.ocp import NP, NmpcOcp, StageFunctions
+from mmpc.nmpc.ocp import NP_REF, NmpcOcp, StageFunctions
 
 __all__ = ["Status", "SolveOutcome", "RtiBackend", "IpoptBackend", "make_backend"]
 
@@ -51,6 +51,7 @@ class Status(IntEnum):
     BAD_INPUT = 6          # the measured state or the reference is not finite / wrong size
     EXCEPTION = 7          # anything else (caught, never raised in the loop)
     SINGULAR_STEP = 8      # the command would take the arm below the singularity threshold (15e)
+    COLLISION_STEP = 9     # the command would make a contact (covering spheres) at the next instant
 
 
 @dataclass
@@ -74,17 +75,19 @@ class RtiBackend:
         self.ocp, self.config = ocp, config
         t0 = time.perf_counter()
         if config.codegen:
-            ext, self.compile_info = compile_functions(
-                "mmpc_stage", [ocp.sx.dynamics, ocp.sx.singularity], config.codegen_opt_level)
-            fns = StageFunctions(ext["mmpc_dyn"], ext["mmpc_sing"])
+            ext, self.compile_info = compile_functions("mmpc_stage", ocp.sx.functions(), config.codegen_opt_level)
+            sx = ocp.sx
+            fns = StageFunctions(ext["mmpc_dyn"], ext["mmpc_sing"],
+                                 ext["mmpc_coll_self_sel"] if sx.collision_self is not None else None,
+                                 ext["mmpc_coll_world_sel"] if sx.collision_world is not None else None)
         else:
             fns, self.compile_info = ocp.sx, CompileInfo(None, False, 0.0, 0)
-        # linearisation of the constraints: g(w) and dg/dw in one call (MX over the stage functions)
-        w = ca.MX.sym("w", ocp.nw)
-        g, self.lbg, self.ubg = ocp.constraints(w, fns)
-        self._lin = ca.Function("rti_lin", [w], [g, ca.jacobian(g, w)], ["w"], ["g", "jac_g"])
+        # linearisation of the constraints: g(w; p) and dg/dw in one call (MX over the stage functions)
+        w, pm = ca.MX.sym("w", ocp.nw), ca.MX.sym("p", ocp.np)
+        g, self.lbg, self.ubg = ocp.constraints(w, pm, fns)
+        self._lin = ca.Function("rti_lin", [w, pm], [g, ca.jacobian(g, w)], ["w", "p"], ["g", "jac_g"])
         # objective: value and gradient; its Hessian (Gauss-Newton, exact here) depends on p only
-        ws, ps = ca.SX.sym("w", ocp.nw), ca.SX.sym("p", NP)
+        ws, ps = ca.SX.sym("w", ocp.nw), ca.SX.sym("p", ocp.np)
         f = ocp.objective(ws, ps)
         hess_f, grad_f = ca.hessian(f, ws)
         if ca.depends_on(hess_f, ws):  # would mean a residual is not affine: then this is not Gauss-Newton
@@ -108,20 +111,20 @@ class RtiBackend:
         closed-loop QPs of scenario 8). (qrqp failed the first QP of scenario 2 at its iteration
         limit and OSQP ended "solved inaccurate": measured, not offered.)"""
         N = ocp.N
-        return {"error_on_fail": False, "N": N, "nx": [20] * (N + 1), "nu": [10] * N + [0], "ng": ocp.ng_stage,
+        return {"error_on_fail": False, "N": N, "nx": [20] * (N + 1), "nu": [ocp.block - 20] * N + [0], "ng": ocp.ng_stage,
                 "inf": QP_INF, "hpipm": {"mode": "speed_abs", "iter_max": config.qp_max_iter, "res_m_max": config.qp_tol}}
 
     def solve(self, w0: np.ndarray, lam_g0: np.ndarray, lam_w0: np.ndarray, lbw: np.ndarray, ubw: np.ndarray,
               p: np.ndarray, time_budget_s: float | None, max_iterations: int | None = None) -> SolveOutcome:
         cfg = self.config
         t0 = time.perf_counter()
-        if self._quad_p is None or not np.array_equal(self._quad_p, p):
+        if self._quad_p is None or not np.array_equal(self._quad_p, p[:NP_REF]):
             self._set_reference(p)
         w, lam_g, lam_w = w0.copy(), lam_g0.copy(), lam_w0.copy()
         n_iter = max_iterations or cfg.rti_iterations
         status, text, converged, it = Status.SOLVED, "rti step", False, 0
         for it in range(1, n_iter + 1):
-            g, jac_g = self._lin(w)
+            g, jac_g = self._lin(w, p)
             g = g.full().ravel()
             r = self._qp(h=self._H, g=self._c + self._H_times(w), a=jac_g, lba=self.lbg - g, uba=self.ubg - g,
                          lbx=lbw - w, ubx=ubw - w)
@@ -163,7 +166,7 @@ class RtiBackend:
         self._H_vals = np.asarray(self._H.nonzeros())
         f0, c = self._cost(np.zeros(self.ocp.nw), p)
         self._f0, self._c = float(f0), c.full().ravel()
-        self._quad_p = p.copy()
+        self._quad_p = p[:NP_REF].copy()
 
 
 class IpoptBackend:

@@ -22,28 +22,13 @@ import numpy as np
 from mmpc.model.pose import orientation_error_metric
 from mmpc.model.robot import RobotModel
 from mmpc.model.scenarios import Scenario
-from mmpc.nmpc.controller import MeasuredState, Nmpc, NmpcResult
+from mmpc.nmpc.controller import MeasuredState, Nmpc, NmpcResult, integrate_base_pose
 
 __all__ = ["KinematicPlant", "integrate_base_pose", "ClosedLoopResult", "run_scenario",
            "POSITION_THRESHOLD_M", "ORIENTATION_THRESHOLD"]
 
 POSITION_THRESHOLD_M = 1e-3
 ORIENTATION_THRESHOLD = 1e-5
-
-
-def integrate_base_pose(base_pose: np.ndarray, u: np.ndarray, tau_s: float) -> np.ndarray:
-    """Base pose (x, y, yaw) after holding the body twist u = (forward, left, yaw rate) for tau_s, exactly.
-
-    p(tau) = p + int_0^tau Rz(yaw + w t) [u1, u2] dt (eq. 1 integrated, not Euler-stepped).
-    """
-    x, y, yaw = (float(v) for v in base_pose)
-    v1, v2, w = (float(v) for v in u)
-    if abs(w) < 1e-12:
-        c, s = np.cos(yaw) * tau_s, np.sin(yaw) * tau_s
-    else:
-        yaw1 = yaw + w * tau_s
-        c, s = (np.sin(yaw1) - np.sin(yaw)) / w, -(np.cos(yaw1) - np.cos(yaw)) / w
-    return np.array([x + c * v1 - s * v2, y + s * v1 + c * v2, yaw + w * tau_s])
 
 
 class KinematicPlant:

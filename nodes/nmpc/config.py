@@ -59,7 +59,35 @@ class NmpcConfig:
                                      near a singular set det(J J^T) can dip for 40 ms between
                                      two samples that both meet it; 1 = at the stages only
       singularity_form               "det": det(J J^T) >= eps (the paper's form), "log_det":
-                                     log det(J J^T) >= log eps (same set, better scaled)
+                                     log det(J J^T) >= log eps (same set; its linearisation holds
+                                     over far larger steps: det changes by a factor e per 4-5 mrad
+                                     near the starts, its logarithm by 1; the default, issue 18)
+      singularity_check_factor       the controller refuses a command that takes det(J J^T) below
+                                     this times eps at the next instant or between (unless it raises
+                                     det): the plant's guarantee with room for its lag. Between it
+                                     and the OCP's (soft) threshold the penalty has weighed the step
+                                     already; refusing there froze the robot (issue 18)
+      soft_constraints               the state rows (box, (15e), collisions) with slacks and an
+                                     exact L1 penalty, so every QP is feasible (issue 18); U and
+                                     the joint limits stay hard. False: all hard, the box as bounds
+                                     (the OCP before issue 18)
+      penalty_box, penalty_singularity, penalty_collision
+                                     rho of each kind's slacks (per unit of the scaled row: cm for
+                                     the box and distances, nepers of log det or eps of det); above
+                                     the rows' multipliers (measured: README), so the penalty is exact
+      slack_hessian                  mu of the slacks' mu s^2 / 2 (HPIPM's Riccati needs a positive
+                                     definite control Hessian; changes nothing at s = 0)
+      collision_avoidance            minimum-distance rows of the arm's covering spheres against the
+                                     chassis, the floor, the arm's own bodies and the obstacles
+                                     (issue 13; mmpc.nmpc.collision_rows). False: the paper's OCP
+      collision_margin_m             clearance the rows keep beyond the spheres (which already
+                                     contain the shapes by 15 mm): the worst one-step error of the
+                                     sphere centres at the limits of U (measured, README)
+      collision_substeps             the self rows (q only) at this many points of each period
+                                     (the last one the period's end); obstacles at the end points
+      collision_rows_self, collision_rows_world, collision_rows_footprint
+                                     how many of the candidate rows the OCP carries (per point;
+                                     the broad phase picks the nearest each solve: collision_rows)
     Solution:
       backend                        "rti" (Gauss-Newton SQP real-time iteration on hpipm,
                                      compiled stage functions) or "ipopt" (the paper's: exact
@@ -104,7 +132,19 @@ class NmpcConfig:
     eps_manipulability: float = 1e-6
     singularity_margin_factor: float = 2.0
     singularity_substeps: int = 4
-    singularity_form: Literal["det", "log_det"] = "det"
+    singularity_form: Literal["det", "log_det"] = "log_det"
+    singularity_check_factor: float = 1.5
+    soft_constraints: bool = True
+    penalty_box: float = 100.0
+    penalty_singularity: float = 100.0
+    penalty_collision: float = 100.0
+    slack_hessian: float = 1e-2
+    collision_avoidance: bool = True
+    collision_margin_m: float = 0.015
+    collision_substeps: int = 2
+    collision_rows_self: int = 8
+    collision_rows_world: int = 8
+    collision_rows_footprint: int = 4
     # --- the solver
     backend: Backend = "rti"
     rti_iterations: int = 10
@@ -129,11 +169,13 @@ class NmpcConfig:
             return ConfigError(f"NmpcConfig '{name}': expected {expected}, got {getattr(self, name)!r}")
 
         for name in ("tau_s", "eps_manipulability", "rti_step_tol", "qp_tol", "ipopt_tol", "command_tol",
-                     "reference_jump_m", "reference_jump_rad"):
+                     "reference_jump_m", "reference_jump_rad", "penalty_box", "penalty_singularity",
+                     "penalty_collision", "slack_hessian"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise bad(name, "a finite number > 0")
-        for name in ("horizon", "rti_iterations", "qp_max_iter", "max_iter", "singularity_substeps"):
+        for name in ("horizon", "rti_iterations", "qp_max_iter", "max_iter", "singularity_substeps", "collision_substeps",
+                     "collision_rows_self", "collision_rows_world", "collision_rows_footprint"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise bad(name, "an integer >= 1")
@@ -144,8 +186,16 @@ class NmpcConfig:
         if not (isinstance(self.singularity_margin_factor, (int, float)) and math.isfinite(self.singularity_margin_factor)
                 and self.singularity_margin_factor >= 1.0):
             raise bad("singularity_margin_factor", "a finite number >= 1")
+        if not (isinstance(self.singularity_check_factor, (int, float))
+                and 1.0 <= self.singularity_check_factor <= self.singularity_margin_factor):
+            raise bad("singularity_check_factor", "a number in [1, singularity_margin_factor]")
         if not 0.0 < self.half_turn_threshold_rad < math.pi:
             raise bad("half_turn_threshold_rad", "a number in (0, pi)")
+        if not (isinstance(self.collision_margin_m, (int, float)) and math.isfinite(self.collision_margin_m)
+                and self.collision_margin_m >= 0):
+            raise bad("collision_margin_m", "a finite number >= 0 (m)")
+        if self.singularity_form not in ("det", "log_det"):
+            raise bad("singularity_form", "'det' or 'log_det'")
         if self.ipopt_hessian not in ("exact", "no_singularity_curvature"):
             raise bad("ipopt_hessian", "'exact' or 'no_singularity_curvature'")
         if self.backend not in BACKENDS:

@@ -31,6 +31,7 @@ import numpy as np
 
 from mmpc.model.mecanum import scale_to_wheel_limit
 from mmpc.model.pose import orientation_error_metric, project_so3, rotation_angle
+from mmpc.model.obstacles import Obstacle
 from mmpc.model.prediction import NU, NX
 from mmpc.model.robot import RobotModel
 from mmpc.nmpc.backends import SolveOutcome, Status, make_backend
@@ -38,9 +39,24 @@ from mmpc.nmpc.config import NmpcConfig
 from mmpc.nmpc.half_turn import half_turn_controls, half_turn_direction
 from mmpc.nmpc.ocp import NmpcOcp
 
-__all__ = ["Nmpc", "MeasuredState", "Reference", "NmpcResult", "Fallback"]
+__all__ = ["Nmpc", "MeasuredState", "Reference", "NmpcResult", "Fallback", "integrate_base_pose"]
 
 Fallback = Literal["none", "shifted", "zero"]
+
+
+def integrate_base_pose(base_pose: np.ndarray, u: np.ndarray, tau_s: float) -> np.ndarray:
+    """Base pose (x, y, yaw) after holding the body twist u = (forward, left, yaw rate) for tau_s, exactly.
+
+    p(tau) = p + int_0^tau Rz(yaw + w t) [u1, u2] dt (eq. 1 integrated, not Euler-stepped).
+    """
+    x, y, yaw = (float(v) for v in base_pose)
+    v1, v2, w = (float(v) for v in u)
+    if abs(w) < 1e-12:
+        c, s = np.cos(yaw) * tau_s, np.sin(yaw) * tau_s
+    else:
+        yaw1 = yaw + w * tau_s
+        c, s = (np.sin(yaw1) - np.sin(yaw)) / w, -(np.cos(yaw1) - np.cos(yaw)) / w
+    return np.array([x + c * v1 - s * v2, y + s * v1 + c * v2, yaw + w * tau_s])
 
 
 @dataclass(frozen=True)
@@ -124,7 +140,21 @@ class Nmpc:
         self._plan: _Plan | None = None
         self._ref: tuple[np.ndarray, np.ndarray] | None = None
         self._predict = ocp.model.f_mm_fn
+        self._obstacles: tuple[Obstacle, ...] = ()
         self.build_time_s = time.perf_counter() - t0
+
+    def set_obstacles(self, obstacles) -> None:
+        """The obstacles the OCP avoids from the next solve on: parameters of the broad phase's rows,
+        never a rebuild. Raises ConfigError beyond MAX_OBSTACLES or on an item that is not an
+        Obstacle. Without collision avoidance the set is kept and ignored."""
+        from mmpc.nmpc.collision_rows import obstacle_parameters
+
+        obstacle_parameters(obstacles)          # validates
+        self._obstacles = tuple(obstacles)
+
+    @property
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        return self._obstacles
 
     @property
     def compile_info(self):
@@ -164,7 +194,11 @@ class Nmpc:
         ocp.set_initial_state(self._lbw, self._ubw, x_hat)
         self._set_first_substep_bounds(x_hat)
         self._w[ocp.x_slice(0)] = x_hat
-        p = ocp.parameters(p_ref, R_ref)
+        collision_params = None
+        if ocp.collision is not None:   # broad phase: the nearest candidate rows over the first guess
+            X_guess, _ = ocp.unpack(self._w)
+            collision_params = ocp.collision.select(X_guess, self._obstacles)
+        p = ocp.parameters(p_ref, R_ref, collision_params)
         budget = cfg.time_budget_s
         out = self.backend.solve(self._w, self._lam_g, self._lam_w, self._lbw, self._ubw, p, budget)
         status, text = out.status, out.status_text
@@ -178,6 +212,8 @@ class Nmpc:
             clipped = violation > 0.0
         if status == Status.SOLVED and not self._step_keeps_manipulability(x_hat, u_cmd):
             status, text = Status.SINGULAR_STEP, "command would take det(J J^T) below the OCP's threshold at the next instant"
+        if status == Status.SOLVED and (hit := self._step_collides(x_hat, measured, u_cmd)) is not None:
+            status, text = Status.COLLISION_STEP, f"command would make a contact at the next instant ({hit})"
         if status != Status.SOLVED:
             return self._fallback(t0, status, text, out, x_hat, measured, p_ref, R_ref, cold, seeded)
         # success: keep the solution as the warm start and as the plan for the fallback
@@ -202,7 +238,7 @@ class Nmpc:
         (The last control and state are repeated: the slots after the shift still hold them.)
         Multipliers are not shifted: neither HPIPM nor IPOPT (without warm_start_init_point)
         reads them."""
-        n = NX + NU
+        n = self.ocp.block
         self._w[: -n] = self._w[n:].copy()
 
     def _cold_guess(self, x_hat: np.ndarray, measured: MeasuredState, R_ref: np.ndarray) -> bool:
@@ -250,17 +286,19 @@ class Nmpc:
     def _set_first_substep_bounds(self, x_hat: np.ndarray) -> None:
         rows = self.ocp.first_substep_rows
         if rows.size:
-            self.backend.lbg[rows] = self._first_period_floor(float(self.ocp.sx.singularity(x_hat[12:19])))
+            floor = self._first_period_floor(float(self.ocp.sx.singularity(x_hat[12:19])))
+            self.backend.lbg[rows] = self.ocp.sing_scale * floor
 
     def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
-        """Does the command keep the singularity constraint (15e) at the next instant?
+        """Does the command keep det(J J^T) >= singularity_check_factor * eps at the next instant?
 
         The arm's joints integrate exactly (q + tau qdot), so this checks the real next state,
         not the model's. A real-time iteration cut off by its time budget can return a first
         control that its linearisation accepted but the nonlinear constraint does not; the
         fallback answers instead. A command that raises det(J J^T) is always accepted (the
         robot may start below the threshold, or be pushed there). The same between the two
-        instants, at the OCP's substeps."""
+        instants, at the OCP's substeps. The OCP's own threshold (2 eps) is soft: between the
+        two its penalty has weighed the step."""
         ocp = self.ocp
         sing = ocp.sx.singularity
         q0 = x_hat[12:19]
@@ -268,36 +306,73 @@ class Nmpc:
         c0, c1 = float(sing(q0)), float(sing(q1))
         slack = 1e-6 * abs(ocp.c_min)        # solver tolerance on an active constraint
         M = self.config.singularity_substeps  # and between: the joints move on a straight line
-        floor = self._first_period_floor(c0)
+        floor = min(ocp.c_check, c0)
         for j in range(1, M):
             c = float(sing(q0 + (j / M) * (q1 - q0)))
-            if c < floor - slack and c < c0:
+            if c < floor - slack:
                 return False
-        return c1 >= ocp.c_min - slack or c1 >= c0
+        return c1 >= ocp.c_check - slack or c1 >= c0
 
     def _tail_feasible(self, x_hat: np.ndarray, U_tail: np.ndarray) -> bool:
-        """Does the plan's remaining controls, from x_hat with the model, meet the OCP's constraints?"""
+        """Does the plan's remaining controls, from x_hat with the model, meet the OCP's hard
+        constraints and the controller's checks (det, no contact)?"""
         ocp, cfg = self.ocp, self.config
         x = x_hat
         sing = ocp.sx.singularity
         M = cfg.singularity_substeps
-        floor = self._first_period_floor(float(sing(x_hat[12:19])))
+        floor = min(ocp.c_check, float(sing(x_hat[12:19])))
         for u in U_tail:
             if self._command_in_U(u)[0] is None:
                 return False
             q0 = x[12:19]
             if any(float(sing(q0 + (j * cfg.tau_s / M) * u[3:10])) < floor for j in range(1, M)):
                 return False
-            floor = ocp.c_min
+            floor = ocp.c_check
             x = np.asarray(self._predict(x, u, cfg.tau_s)).ravel()
             q, p = x[12:19], x[0:3]
             if np.any(q < ocp.q_lower) or np.any(q > ocp.q_upper):
                 return False
             if np.any(p < ocp.box_lower_m) or np.any(p > ocp.box_upper_m):
                 return False
-            if not float(sing(q)) >= ocp.c_min:
+            if not float(sing(q)) >= ocp.c_check:
+                return False
+            if ocp.collision is not None and np.any(self._contact_rows(x, [q]) < 0.0):
                 return False
         return True
+
+    def _contact_rows(self, x: np.ndarray, q_points: list[np.ndarray]) -> np.ndarray:
+        """Clearances (cm) of the covering spheres over every candidate row (margin NOT included:
+        < 0 is a contact): the self rows at each of q_points, the obstacle rows at state x."""
+        col = self.ocp.collision
+        parts = [col.self_clearances(q_points).ravel() + 100.0 * col.margin_m]
+        if self._obstacles:
+            sph, cir = col.world_clearances(x, self._obstacles)
+            parts += [100.0 * sph.ravel(), 100.0 * cir.ravel()]
+        return np.concatenate(parts)
+
+    def _step_collides(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray) -> str | None:
+        """None if the command keeps every covering sphere off the bodies and obstacles at the next
+        instant (exact integration: q + tau qdot, the base pose for the held twist; the self rows
+        also at the substeps before it), else the first row it would bring into contact. A row
+        already in contact may not get worse."""
+        ocp = self.ocp
+        if ocp.collision is None:
+            return None
+        tau, Mc = self.config.tau_s, self.config.collision_substeps
+        q0 = x_hat[12:19]
+        q1 = q0 + tau * u_cmd[3:10]
+        base1 = integrate_base_pose(np.asarray(measured.base_pose, float), u_cmd[0:3], tau)
+        p1, R1 = self.robot.fk_world_ee(base1, q1)
+        x1 = np.concatenate([p1, R1.reshape(9, order="F"), q1, [base1[2]]])
+        now = self._contact_rows(x_hat, [q0] * Mc)
+        nxt = self._contact_rows(x1, [q0 + (j / Mc) * (q1 - q0) for j in range(1, Mc + 1)])
+        bad = np.flatnonzero((nxt < -1e-3) & (nxt < now - 1e-6))
+        if bad.size == 0:
+            return None
+        i = int(bad[np.argmin(nxt[bad])])
+        labels, n_self = ocp.collision.labels, ocp.collision.n_self
+        name = labels[i % n_self] if i < Mc * n_self else "an obstacle"
+        return f"{name} {nxt[i] / 100.0:+.3f} m"
 
     def _fallback(self, t0, status, text, out: SolveOutcome, x_hat, measured, p_ref, R_ref, cold, seeded) -> NmpcResult:
         plan = self._plan

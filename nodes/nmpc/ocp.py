@@ -1,15 +1,32 @@
 """The optimal control problem of eq. (15), transcribed by multiple shooting into one NLP.
 
-    minimise    f(w; p)                      objective (13) with the orientation error (14)
-    over        w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N]
-    subject to  lbg <= g(w) <= ubg           dynamics (15b), wheel speeds (15d), singularity (15e)
-                lbw <= w <= ubw              joint speeds (15d), joint limits and ee box (15c),
+    minimise    f(w; p)                      objective (13) with the orientation error (14),
+                                             + the exact (L1) penalty of the soft rows' slacks
+    over        w = [x_0, u_0, s_0, x_1, u_1, s_1, ..., x_{N-1}, u_{N-1}, s_{N-1}, x_N]
+    subject to  lbg <= g(w) <= ubg           dynamics (15b), wheel speeds (15d), the state rows:
+                                             ee box (15c), singularity (15e), collisions
+                lbw <= w <= ubw              joint speeds (15d), joint limits (15c), s >= 0,
                                              and the boundary condition x_0 = x_hat
 
 x is the prediction state of eq. (11) (``mmpc.model.prediction``: p_world_ee, theta =
-f(R_world_ee), q, base yaw; 20 numbers), u the control (base twist, joint speeds; 10).
-The parameter p = [p_ref (3), f(R_ref) (9)] is the reference, set before each solve; the
-measured state x_hat enters through the bounds of x_0.
+f(R_world_ee), q, base yaw; 20 numbers), u the control (base twist, joint speeds; 10), s the
+slacks of stage k's soft rows. The parameter p = [p_ref (3), f(R_ref) (9), obstacle slots]
+holds the reference and the obstacles, set before each solve; the measured state x_hat enters
+through the bounds of x_0.
+
+**Soft state rows** (``soft_constraints``, issue 18): each state row is scaled to O(1)
+(log det(J J^T) in nepers, or det / eps; distances and the box in cm) and softened,
+``row + s >= lb`` with s >= 0 and the cost rho s + mu s^2 / 2: an exact penalty (rho above
+the rows' multipliers), so the optimum of a feasible problem is unchanged and a linearisation
+that is slightly infeasible still has a best step. One slack per row kind and time point
+(L1 over them; within one kind at one instant the rows share it). Hard stay what the plant
+needs: U (wheel speeds as rows, joint speeds as bounds) and the joint limits of x_1..x_N.
+The rows of period k (its substeps and its end point x_{k+1}) are written on stage k, the end
+point as f_mm(x_k, u_k) (= x_{k+1} by the hard defect: the same NLP): so every stage k < N
+carries its slacks among its controls and the terminal stage only bounds, which is the stage
+structure HPIPM takes (CasADi's hpipm interface refuses controls on the terminal stage).
+With ``soft_constraints: False`` the rows are hard and where they were (the box as bounds,
+(15e) on x_1..x_N): the OCP of before issue 18.
 
 One definition feeds both backends: :meth:`NmpcOcp.constraints` takes the stage functions as
 arguments, so IPOPT gets it in SX with the symbolic model and the real-time iteration gets
@@ -19,13 +36,13 @@ solvers need (per stage: the dynamics defect, then that stage's path constraints
 
 Departures from the paper, all in robot.md or the README:
 - (15e) uses the 6x7 geometric Jacobian J (J_a J_a^T of the paper is singular), and it is
-  imposed on the predicted stages k = 1..N only: x_0 is measured, not decided, and the
-  start of every scenario sits just above any useful threshold (det ~ 4.7e-6); and with a
-  margin, det >= ``singularity_margin_factor`` * eps (the plant's monitor keeps eps); and
-  between the stages too, at ``singularity_substeps`` points of each period.
+  imposed on the predicted instants only: x_0 is measured, not decided; with a margin,
+  det >= ``singularity_margin_factor`` * eps (the plant's monitor keeps eps); and between the
+  stages too, at ``singularity_substeps`` points of each period.
 - (15c) the ee box is imposed on the predicted stages, backed off by ``ee_box_margin_m``
   (the Euler model's worst one-step error) and its floor by ``ee_box_floor_margin_m`` more
   (the drives' lag braking against gravity), so the plant stays inside the real box.
+- collisions (issue 13, ``collision_avoidance``): ``mmpc.nmpc.collision_rows``.
 - the base yaw is a 20th state (robot.md item 5), unconstrained.
 """
 from __future__ import annotations
@@ -36,14 +53,18 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from mmpc.model.collision import collision_model
+from mmpc.model.obstacles import MAX_OBSTACLES
 from mmpc.model.prediction import NU, NX, PredictionModel, PredictionState
 from mmpc.model.robot import RobotModel
 from mmpc.model.symbolic import SymbolicKinematics
+from mmpc.nmpc.collision_rows import CM_PER_M, CollisionRows
 from mmpc.nmpc.config import NmpcConfig
 
-__all__ = ["NmpcOcp", "NP", "ldl_pivots"]
+__all__ = ["NmpcOcp", "NP", "NP_REF", "ldl_pivots", "StageFunctions"]
 
-NP = 12  # parameters: p_ref (3), f(R_ref) (9)
+NP_REF = 12  # parameters of the reference: p_ref (3), f(R_ref) (9)
+NP = NP_REF  # (kept for callers that build the objective alone: it reads p[0:12] only)
 _INF = np.inf
 
 
@@ -69,6 +90,11 @@ class StageFunctions:
     """The model pieces the constraints are built from (SX casadi.Functions, or compiled externals)."""
     dynamics: Callable        # (x, u, tau_s) -> x_next, eq. (11) (explicit Euler)
     singularity: Callable     # q -> c(q): det(J J^T) or log det(J J^T), eq. (15e) corrected
+    collision_self: Callable | None = None   # (q, S_self) -> selected self rows (cm), collision_rows
+    collision_world: Callable | None = None  # (x, P) -> the broad phase's obstacle rows (cm)
+
+    def functions(self) -> list:
+        return [f for f in (self.dynamics, self.singularity, self.collision_self, self.collision_world) if f is not None]
 
 
 class NmpcOcp:
@@ -77,7 +103,7 @@ class NmpcOcp:
     def __init__(self, robot: RobotModel, config: NmpcConfig):
         self.robot, self.config = robot, config
         self.N = N = config.horizon
-        self.nw = N * (NX + NU) + NX
+        self.soft = bool(config.soft_constraints)
         self.kin = SymbolicKinematics(robot)
         self.model = PredictionModel(self.kin)
         self.H = np.asarray(robot.H, float)                       # eq. (2), 4x3
@@ -87,43 +113,85 @@ class NmpcOcp:
         self.box_lower_m, self.box_upper_m = config.ee_box_backed_off_m        # (15c), backed off
         eps = config.singularity_threshold          # (15e) with its margin: factor * eps
         self.c_min = float(np.log(eps)) if config.singularity_form == "log_det" else eps
+        eps_check = config.singularity_check_factor * config.eps_manipulability   # the controller's checks
+        self.c_check = float(np.log(eps_check)) if config.singularity_form == "log_det" else eps_check
+        # (15e) rows in the QP: log det as it is (nepers), det in units of eps when soft
+        self.sing_scale = 1.0 if (config.singularity_form == "log_det" or not self.soft) else 1.0 / config.eps_manipulability
+        self.collision: CollisionRows | None = None
+        if config.collision_avoidance:
+            self.collision = CollisionRows(collision_model(robot.variant), self.kin, config.collision_margin_m,
+                                           config.collision_rows_self, config.collision_rows_world,
+                                           config.collision_rows_footprint)
+        self.n_slots = MAX_OBSTACLES if self.collision is not None else 0
+        self.np = NP_REF + (self.collision.n_params if self.collision is not None else 0)
+        # slacks per stage: one per (row kind, point of the period)
+        M, Mc = config.singularity_substeps, config.collision_substeps
+        keys: list[tuple[str, int]] = []
+        if self.soft:
+            keys += [("box", 0)] + [("singularity", j) for j in range(1, M + 1)]
+            if self.collision is not None:
+                keys += [("collision", j) for j in range(1, Mc + 1)]
+        self.slack_keys = keys
+        self.NS = len(keys)
+        self.block = NX + NU + self.NS
+        self.nw = N * self.block + NX
         self.sx = self._stage_functions_sx()
         self.lbw, self.ubw = self._variable_bounds()
         # the layout of g, as constraints() emits it (a symbolic pass, no solver built)
-        _, _, _, layout = self._emit_constraints(ca.SX.sym("w", self.nw), self.sx)
+        _, _, _, layout = self._emit_constraints(ca.SX.sym("w", self.nw), ca.SX.sym("p", self.np), self.sx)
+        self.layout = layout
         self.ng_stage = layout.ng_stage                    # path constraints per stage (for hpipm)
         self.singularity_rows = layout.rows("singularity")  # (15e), at the stages and between them
-        # rows of g of the singularity constraint between x_0 and x_1: their lower bound is set per
-        # solve (the controller: not below the measured state's value, if that is under c_min)
-        self.first_substep_rows = layout.rows("singularity", stage=0)
+        # rows of g of the singularity constraint strictly between x_0 and x_1: their lower bound is
+        # set per solve (the controller: not below the measured state's value, if under c_min)
+        self.first_substep_rows = layout.rows("singularity", stage=0, before_end=True)
+        self.obstacle_rows = layout.rows("obstacle")
 
     # ------------------------------------------------------------------ layout
     def x_slice(self, k: int) -> slice:
-        return slice(k * (NX + NU), k * (NX + NU) + NX)
+        return slice(k * self.block, k * self.block + NX)
 
     def u_slice(self, k: int) -> slice:
-        return slice(k * (NX + NU) + NX, (k + 1) * (NX + NU))
+        return slice(k * self.block + NX, k * self.block + NX + NU)
+
+    def s_slice(self, k: int) -> slice:
+        return slice(k * self.block + NX + NU, (k + 1) * self.block)
+
+    def slack_index(self, kind: str, point: int) -> int:
+        return self.slack_keys.index((kind, point))
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """States (N+1, 20) and controls (N, 10) of a numeric w (views, no copy)."""
         w = np.asarray(w, float)
-        blocks = w[: self.N * (NX + NU)].reshape(self.N, NX + NU)
-        X = np.vstack([blocks[:, :NX], w[self.N * (NX + NU):][None, :]])
-        return X, blocks[:, NX:]
+        blocks = w[: self.N * self.block].reshape(self.N, self.block)
+        X = np.vstack([blocks[:, :NX], w[self.N * self.block:][None, :]])
+        return X, blocks[:, NX:NX + NU]
+
+    def slacks(self, w: np.ndarray) -> np.ndarray:
+        """(N, NS) the slacks of a numeric w."""
+        return np.asarray(w, float)[: self.N * self.block].reshape(self.N, self.block)[:, NX + NU:]
 
     def pack(self, X: np.ndarray, U: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """The inverse of :meth:`unpack` (into ``out`` if given)."""
+        """The inverse of :meth:`unpack` (into ``out`` if given); slacks zero."""
         w = np.empty(self.nw) if out is None else out
-        blocks = w[: self.N * (NX + NU)].reshape(self.N, NX + NU)
+        blocks = w[: self.N * self.block].reshape(self.N, self.block)
         blocks[:, :NX] = X[: self.N]
-        blocks[:, NX:] = U
-        w[self.N * (NX + NU):] = X[self.N]
+        blocks[:, NX:NX + NU] = U
+        blocks[:, NX + NU:] = 0.0
+        w[self.N * self.block:] = X[self.N]
         return w
 
-    @staticmethod
-    def parameters(p_ref: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
-        """p = [p_ref, f(R_ref)] (eq. 4: the columns of R_ref stacked)."""
-        return np.concatenate([np.asarray(p_ref, float).reshape(3), np.asarray(R_ref, float).reshape(9, order="F")])
+    def parameters(self, p_ref: np.ndarray, R_ref: np.ndarray, collision_params: np.ndarray | None = None) -> np.ndarray:
+        """p = [p_ref, f(R_ref) (eq. 4: the columns of R_ref stacked), the collision rows' parameters
+        (``CollisionRows.select``: the broad phase's choice; if None, the first self rows, no obstacle)]."""
+        ref = np.concatenate([np.asarray(p_ref, float).reshape(3), np.asarray(R_ref, float).reshape(9, order="F")])
+        col = self.collision
+        if col is None:
+            return ref
+        if collision_params is None:
+            collision_params = np.zeros(col.n_params)
+            collision_params[: col.k_self * col.n_self] = np.eye(col.k_self, col.n_self).reshape(-1, order="F")
+        return np.concatenate([ref, np.asarray(collision_params, float)])
 
     # ------------------------------------------------------------------ model pieces
     def _stage_functions_sx(self) -> StageFunctions:
@@ -137,11 +205,14 @@ class NmpcOcp:
         else:
             c = d[0] * d[1] * d[2] * d[3] * d[4] * d[5]                   # det(J J^T)
         singularity = ca.Function("mmpc_sing", [q], [c], ["q"], ["c"])
-        return StageFunctions(dynamics, singularity)
+        if self.collision is None:
+            return StageFunctions(dynamics, singularity)
+        return StageFunctions(dynamics, singularity, self.collision.self_sel_fn, self.collision.world_sel_fn)
 
     # ------------------------------------------------------------------ the problem
     def objective(self, w, p):
-        """J of eq. (13), with E^theta of eq. (14). Affine residuals: the Hessian is Gauss-Newton exactly."""
+        """J of eq. (13), with E^theta of eq. (14), + the slacks' exact penalty. Affine residuals and a
+        quadratic penalty: the Hessian is Gauss-Newton exactly."""
         cfg, N = self.config, self.N
         p_ref, R_ref = p[0:3], ca.reshape(p[3:12], 3, 3)
         Qp, Qth, Sp, Sth, R = (ca.DM(d) for d in (cfg.Q_p_diag, cfg.Q_theta_diag, cfg.S_p_diag,
@@ -155,51 +226,97 @@ class NmpcOcp:
             return e_p, e_th
 
         J = 0
+        rho = ca.DM(self.slack_penalties) if self.NS else None
         for k in range(N):                                                   # stages k .. k+N-1
             e_p, e_th = errors(w[self.x_slice(k)])
             u = w[self.u_slice(k)]
             J += ca.dot(Qp * e_p, e_p) + ca.dot(Qth * e_th, e_th) + ca.dot(R * u, u)
+            if self.NS:
+                s = w[self.s_slice(k)]
+                J += ca.dot(rho, s) + 0.5 * cfg.slack_hessian * ca.dot(s, s)   # exact penalty rho |s|_1, s >= 0
         e_p, e_th = errors(w[self.x_slice(N)])
         J += ca.dot(Sp * e_p, e_p) + ca.dot(Sth * e_th, e_th)               # J_f, the terminal cost
         return J
 
-    def constraints(self, w, fns: StageFunctions) -> tuple[object, np.ndarray, np.ndarray]:
-        """g(w) with its bounds, in stage order [defect_0, path_0, defect_1, path_1, ..., path_N]."""
-        g, lbg, ubg, _ = self._emit_constraints(w, fns)
+    @property
+    def slack_penalties(self) -> np.ndarray:
+        cfg = self.config
+        rho = {"box": cfg.penalty_box, "singularity": cfg.penalty_singularity, "collision": cfg.penalty_collision}
+        return np.array([rho[kind] for kind, _ in self.slack_keys], float)
+
+    def constraints(self, w, p, fns: StageFunctions) -> tuple[object, np.ndarray, np.ndarray]:
+        """g(w; p) with its bounds, in stage order [defect_0, path_0, defect_1, path_1, ..., path_N]."""
+        g, lbg, ubg, _ = self._emit_constraints(w, p, fns)
         return g, lbg, ubg
 
-    def _emit_constraints(self, w, fns: StageFunctions):
-        N, tau = self.N, self.config.tau_s
+    def _emit_constraints(self, w, p, fns: StageFunctions):
+        N, tau, cfg = self.N, self.config.tau_s, self.config
         stages = _StageRows(N)
         X = [w[self.x_slice(k)] for k in range(N + 1)]
         U = [w[self.u_slice(k)] for k in range(N)]
+        S = [w[self.s_slice(k)] for k in range(N)]
+        col = self.collision
+        if col is not None:
+            n_s = col.k_self * col.n_self
+            S_self, P_world = p[NP_REF:NP_REF + n_s], p[NP_REF + n_s:]
+        M, Mc = cfg.singularity_substeps, cfg.collision_substeps
         # --- dynamics (15b): multiple shooting, x_{k+1} = f_mm(x_k, u_k), eq. (11)
         for k in range(N):
             stages.defect(k, fns.dynamics(X[k], U[k], tau) - X[k + 1])
-        # --- path constraints on the controls (15d): U_mr, |H u|_inf <= omega_max (eq. 2)
+        # --- path constraints on the controls (15d): U_mr, |H u|_inf <= omega_max (eq. 2), hard
         for k in range(N):
             stages.path(k, ca.mtimes(ca.DM(self.H), U[k][0:3]), -self.omega_max_rad_s, self.omega_max_rad_s)
-        # --- singularity (15e) between the stages: the joints move on straight lines in a period
-        M = self.config.singularity_substeps
-        for k in range(N):
-            for j in range(1, M):
-                stages.path(k, fns.singularity(X[k][12:19] + (j * tau / M) * U[k][3:10]), self.c_min, _INF,
-                            kind="singularity")
-        # --- singularity (15e), corrected: det(J J^T) >= factor * eps on the predicted stages
-        for k in range(1, N + 1):
-            stages.path(k, fns.singularity(X[k][12:19]), self.c_min, _INF, kind="singularity")
+        if self.soft:
+            lo, hi = self.box_lower_m, self.box_upper_m
+            for k in range(N):
+                q_at = lambda a: X[k][12:19] + (a * tau) * U[k][3:10]        # the joints move on straight lines
+                x_end = fns.dynamics(X[k], U[k], tau)                          # = x_{k+1} (hard defect)
+                s = lambda kind, j: S[k][self.slack_index(kind, j)]
+                # (15e) at M points of period k, the last one x_{k+1}: log det in nepers or det / eps
+                for j in range(1, M + 1):
+                    stages.path(k, self.sing_scale * fns.singularity(q_at(j / M)) + s("singularity", j),
+                                self.sing_scale * self.c_min, _INF, kind="singularity", point=j, end=(j == M))
+                # (15c) the backed-off ee box at x_{k+1}, in cm (one slack for its six faces)
+                p_end = x_end[0:3]
+                stages.path(k, CM_PER_M * ca.vertcat(p_end - ca.DM(lo), ca.DM(hi) - p_end) + s("box", 0), 0.0, _INF,
+                            kind="box", point=1, end=True)
+                if col is not None:
+                    for j in range(1, Mc + 1):                                 # body, floor, self, in cm
+                        stages.path(k, fns.collision_self(q_at(j / Mc), S_self) + s("collision", j), 0.0, _INF,
+                                    kind="collision", point=j, end=(j == Mc))
+                    stages.path(k, fns.collision_world(x_end, P_world) + s("collision", Mc), 0.0, _INF,  # obstacles
+                                kind="obstacle", point=Mc, end=True)
+        else:
+            # --- singularity (15e) between the stages: the joints move on straight lines in a period
+            for k in range(N):
+                for j in range(1, M):
+                    stages.path(k, fns.singularity(X[k][12:19] + (j * tau / M) * U[k][3:10]), self.c_min, _INF,
+                                kind="singularity", point=j)
+                if col is not None:
+                    for j in range(1, Mc):
+                        stages.path(k, fns.collision_self(X[k][12:19] + (j * tau / Mc) * U[k][3:10], S_self), 0.0, _INF,
+                                    kind="collision", point=j)
+            # --- singularity (15e), corrected: det(J J^T) >= factor * eps on the predicted stages
+            for k in range(1, N + 1):
+                stages.path(k, fns.singularity(X[k][12:19]), self.c_min, _INF, kind="singularity", point=0, end=True)
+                if col is not None:
+                    stages.path(k, fns.collision_self(X[k][12:19], S_self), 0.0, _INF, kind="collision", point=0, end=True)
+                    stages.path(k, fns.collision_world(X[k], P_world), 0.0, _INF, kind="obstacle", point=0, end=True)
         return stages.emit()
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """lbw, ubw: (15d) joint speeds, (15c) joint limits Q and the ee box; x_0 is set per solve."""
+        """lbw, ubw: (15d) joint speeds, (15c) joint limits Q (and the ee box when hard), s >= 0;
+        x_0 is set per solve."""
         lbw, ubw = np.full(self.nw, -_INF), np.full(self.nw, _INF)
         for k in range(self.N):
             u = self.u_slice(k)
             lbw[u][3:10], ubw[u][3:10] = -self.qdot_max_rad_s, self.qdot_max_rad_s   # (15d) |qdot|_inf <= qdot_max
+            lbw[self.s_slice(k)] = 0.0                                               # slacks
         for k in range(1, self.N + 1):
             x = self.x_slice(k)
-            lbw[x][12:19], ubw[x][12:19] = self.q_lower, self.q_upper               # (15c) q in Q
-            lbw[x][0:3], ubw[x][0:3] = self.box_lower_m, self.box_upper_m           # (15c) ee box, backed off
+            lbw[x][12:19], ubw[x][12:19] = self.q_lower, self.q_upper               # (15c) q in Q, hard
+            if not self.soft:
+                lbw[x][0:3], ubw[x][0:3] = self.box_lower_m, self.box_upper_m       # (15c) ee box, backed off
         return lbw, ubw
 
     def set_initial_state(self, lbw: np.ndarray, ubw: np.ndarray, x_hat: np.ndarray) -> None:
@@ -209,8 +326,8 @@ class NmpcOcp:
 
     # ------------------------------------------------------------------ the NLP in SX (IPOPT, tests)
     def nlp_sx(self) -> dict:
-        w, p = ca.SX.sym("w", self.nw), ca.SX.sym("p", NP)
-        g, lbg, ubg = self.constraints(w, self.sx)
+        w, p = ca.SX.sym("w", self.nw), ca.SX.sym("p", self.np)
+        g, lbg, ubg = self.constraints(w, p, self.sx)
         return {"x": w, "p": p, "f": self.objective(w, p), "g": g, "lbg": lbg, "ubg": ubg}
 
 
@@ -225,14 +342,14 @@ class _StageRows:
     def defect(self, k: int, expr) -> None:
         self._defects[k] = expr
 
-    def path(self, k: int, expr, lb, ub, kind: str = "path") -> None:
+    def path(self, k: int, expr, lb, ub, kind: str = "path", point: int = 0, end: bool = False) -> None:
         n = expr.shape[0]
         self._paths[k].append((expr, np.broadcast_to(np.asarray(lb, float), (n,)), np.broadcast_to(np.asarray(ub, float), (n,)),
-                               kind))
+                               kind, point, end))
 
     def emit(self):
         """(g, lbg, ubg, layout)."""
-        rows, lbs, ubs, kinds, stages = [], [], [], [], []
+        rows, lbs, ubs, kinds, stages, points, ends = [], [], [], [], [], [], []
         for k in range(self.N + 1):
             if k < self.N:
                 d = self._defects[k]
@@ -241,28 +358,42 @@ class _StageRows:
                 ubs.append(np.zeros(d.shape[0]))
                 kinds += ["defect"] * d.shape[0]
                 stages += [k] * d.shape[0]
-            for expr, lb, ub, kind in self._paths[k]:
+                points += [0] * d.shape[0]
+                ends += [False] * d.shape[0]
+            for expr, lb, ub, kind, point, end in self._paths[k]:
                 rows.append(expr)
                 lbs.append(lb)
                 ubs.append(ub)
-                kinds += [kind] * expr.shape[0]
-                stages += [k] * expr.shape[0]
-        return ca.vertcat(*rows), np.concatenate(lbs), np.concatenate(ubs), _Layout(np.array(kinds), np.array(stages))
+                n = expr.shape[0]
+                kinds += [kind] * n
+                stages += [k] * n
+                points += [point] * n
+                ends += [end] * n
+        layout = _Layout(np.array(kinds), np.array(stages), np.array(points), np.array(ends, bool), self.N)
+        return ca.vertcat(*rows), np.concatenate(lbs), np.concatenate(ubs), layout
 
 
 @dataclass(frozen=True)
 class _Layout:
-    """What each row of g is: its kind ("defect", "path", "singularity") and its stage."""
+    """What each row of g is: its kind ("defect", "path", "singularity", "box", "collision",
+    "obstacle"), its stage, its point in the period and whether it is the period's end point."""
 
     kinds: np.ndarray
     stages: np.ndarray
+    points: np.ndarray
+    ends: np.ndarray
+    N: int
 
-    def rows(self, kind: str, stage: int | None = None) -> np.ndarray:
+    def rows(self, kind: str, stage: int | None = None, before_end: bool = False) -> np.ndarray:
         mask = self.kinds == kind
-        return np.flatnonzero(mask if stage is None else mask & (self.stages == stage))
+        if stage is not None:
+            mask &= self.stages == stage
+        if before_end:
+            mask &= ~self.ends
+        return np.flatnonzero(mask)
 
     @property
     def ng_stage(self) -> list[int]:
         """Path constraints (all but the defects) per stage 0..N."""
         paths = self.kinds != "defect"
-        return [int(np.sum(paths & (self.stages == k))) for k in range(int(self.stages.max()) + 1)]
+        return [int(np.sum(paths & (self.stages == k))) for k in range(self.N + 1)]
