@@ -24,8 +24,9 @@ def robot():
 def nmpc(robot):
     """The paper's settings, the fast backend. No time budget: a solve that overruns its budget on a
     loaded CI machine would change the trajectory, and this test is about the controller, not the
-    machine (solve times are measured by `mmpc bench`)."""
-    return Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    machine (solve times are measured by `mmpc bench`). Without the collision rows (issue 13): the
+    paper's eight convergences (with collisions: tests/test_nmpc_collision.py)."""
+    return Nmpc(robot, NmpcConfig(collision_avoidance=False, time_budget_s=None, rti_iteration_budget_s=None))
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +86,8 @@ def test_box_margin_keeps_the_plant_inside_the_box(robot, scenarios):
     lowest = {}
     for name, margin in (("margin", NmpcConfig().ee_box_margin_m), ("none", (0.0, 0.0, 0.0))):
         # (the floor's extra margin is for the realtime plant's drives; off here, to test the Euler one)
-        nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, ee_box_margin_m=margin,
+        nmpc = Nmpc(robot, NmpcConfig(collision_avoidance=False, time_budget_s=None, rti_iteration_budget_s=None,
+                                      ee_box_margin_m=margin,
                                       ee_box_floor_margin_m=0.0))
         plant = KinematicPlant(robot, s.initial_base_pose, s.initial_q)
         z = []

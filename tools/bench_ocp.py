@@ -35,7 +35,9 @@ def _ints(text: str) -> list[int]:
 
 
 #: Solver set-ups the benchmark knows besides the backends themselves: name -> NmpcConfig changes.
-VARIANTS = {"ipopt-nsc": {"backend": "ipopt", "ipopt_hessian": "no_singularity_curvature"}}
+VARIANTS = {"ipopt-nsc": {"backend": "ipopt", "ipopt_hessian": "no_singularity_curvature"},
+            # the RTI without the collision rows (issue 13): `--collisions` runs it beside "rti"
+            "rti-nocol": {"backend": "rti", "collision_avoidance": False}}
 
 
 def _names(text: str) -> list[str]:
@@ -55,6 +57,8 @@ def add_arguments(parser) -> None:
     g.add_argument("--scenarios", type=_ints, default=list(range(1, 9)), help="Table 1 scenarios (default 1-8)")
     g.add_argument("--backends", type=_names, default=["rti", "ipopt"],
                    help="backends (default rti,ipopt; also ipopt-nsc: IPOPT without the (15e) rows' curvature)")
+    g.add_argument("--collisions", action="store_true",
+                   help="the RTI with and without the collision rows side by side (= --backends rti,rti-nocol)")
     g.add_argument("--variant", default="paper", help="robot variant (default paper)")
     g.add_argument("--t-max", type=float, default=180.0, dest="t_max_s", help="simulated time limit per scenario, s")
     g.add_argument("--hold", type=float, default=5.0, dest="hold_s", help="time inside the thresholds that ends a run, s")
@@ -194,6 +198,9 @@ def _table(report: dict) -> str:
     if "ratio" in report:
         r = report["ratio"]
         lines.append(f"  {'median fast/ipopt':<28}{r['fast_over_ipopt_median']:>14.4f}   (ipopt/fast = {r['speedup_median']:.1f}x)")
+    if "collision_ratio" in report:
+        r = report["collision_ratio"]
+        lines.append(f"  {'median rti/rti-nocol':<28}{r['median']:>14.3f}   (max {r['max']:.3f})")
     lines.append("")
     lines.append("settling time (s) per scenario " + "".join(f"{b:>14}" for b in backends))
     for s in report["scenarios"]:
@@ -201,7 +208,8 @@ def _table(report: dict) -> str:
         for b in backends:
             sc = cl[b]["scenarios"].get(s)
             settled = sc["settled_at_s"] if sc else None
-            vals.append(f"{settled:>14.2f}" if settled is not None else f"{'not conv.':>14}")
+            vals.append(f"{settled:>14.2f}" if settled is not None else
+                        f"{'rest ' + format(sc['final_position_error_m'], '.3f') + ' m':>14}" if sc else f"{'-':>14}")
         lines.append(f"  scenario {s:<20}" + "".join(vals))
     if "horizons" in report:
         hz = report["horizons"]
@@ -222,6 +230,8 @@ def run(args: argparse.Namespace) -> int:
     from mmpc.errors import ConfigError
     from mmpc.model.scenarios import load_scenarios
 
+    if getattr(args, "collisions", False):
+        args.backends = ["rti", "rti-nocol"]
     robot = RobotModel.load(args.variant)
     known = sorted(load_scenarios(variant=args.variant))
     unknown = sorted((set(args.scenarios) | set(args.scaling_scenarios)) - set(known))
@@ -236,6 +246,9 @@ def run(args: argparse.Namespace) -> int:
     if "rti" in cl and "ipopt" in cl:
         ratio = cl["rti"]["median_ms"] / cl["ipopt"]["median_ms"]
         report["ratio"] = {"fast_over_ipopt_median": ratio, "speedup_median": 1.0 / ratio}
+    if "rti" in cl and "rti-nocol" in cl:
+        report["collision_ratio"] = {"median": cl["rti"]["median_ms"] / cl["rti-nocol"]["median_ms"],
+                                     "max": cl["rti"]["max_ms"] / cl["rti-nocol"]["max_ms"]}
     if not args.no_scaling:
         sel = {s: (states[s][0], states[s][1][: args.scaling_steps]) for s in args.scaling_scenarios if s in states}
         report["horizons"] = bench_horizons(robot, sel, args.horizons, args.backends, say)
