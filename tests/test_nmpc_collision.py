@@ -91,7 +91,7 @@ def test_collision_margin_bounds_the_one_step_error_of_the_spheres(robot, ocp):
     col, cm = ocp.collision, ocp.collision.collision
     f = prediction_model("paper")
     rng = np.random.default_rng(13)
-    tau, margin = ocp.config.tau_s, ocp.config.collision_margin_m
+    tau, margin, self_margin = ocp.config.tau_s, ocp.config.collision_margin_m, ocp.config.collision_self_margin_m
     worst, worst_dip = 0.0, 0.0
     for i in range(400):
         pose, q, x0 = random_state(ocp, rng)
@@ -108,7 +108,7 @@ def test_collision_margin_bounds_the_one_step_error_of_the_spheres(robot, ocp):
             samples = fine[:: 12 // Mc]
             worst_dip = max(worst_dip, float(np.max(samples.min(0) - fine.min(0))) / CM_PER_M)
     print(f"\nworst one-step error of the sphere centres {worst * 1e3:.1f} mm, self-row dip {worst_dip * 1e3:.1f} mm")
-    assert worst <= margin and worst_dip <= margin
+    assert worst <= margin and worst_dip <= self_margin
     assert worst > 0.5 * margin
 
 
@@ -174,12 +174,12 @@ def test_a_command_that_makes_a_contact_is_refused(robot):
     found = None
     for _ in range(20000):     # a posture 0.5-3 cm clear of contact and a command into it
         q = rng.uniform(nmpc.ocp.q_lower + 0.2, nmpc.ocp.q_upper - 0.2)
-        clear = np.min(col.self_clearances([q])) / CM_PER_M + col.margin_m
+        clear = np.min(col.self_clearances([q])) / CM_PER_M + col.self_margin_m
         if not 0.005 < clear < 0.03:
             continue
         for _ in range(50):
             qdot = rng.choice([-1.0, 1.0], 7) * nmpc.ocp.qdot_max_rad_s
-            if np.min(col.self_clearances([q + 0.15 * qdot])) / CM_PER_M + col.margin_m < -0.005:
+            if np.min(col.self_clearances([q + 0.15 * qdot])) / CM_PER_M + col.self_margin_m < -0.005:
                 found = q, qdot
                 break
         if found:

@@ -59,6 +59,10 @@ def add_arguments(parser) -> None:
                    help="backends (default rti,ipopt; also ipopt-nsc: IPOPT without the (15e) rows' curvature)")
     g.add_argument("--collisions", action="store_true",
                    help="the RTI with and without the collision rows side by side (= --backends rti,rti-nocol)")
+    g.add_argument("--start-goals", type=int, default=0, metavar="N",
+                   help="instead: N seeded random reachable goals from the Table 1 starts, 25 periods each, with the "
+                        "OCP before issue 18 (hard rows, det) and after (soft rows, log det; with and without "
+                        "collisions): which never move off their start")
     g.add_argument("--variant", default="paper", help="robot variant (default paper)")
     g.add_argument("--t-max", type=float, default=180.0, dest="t_max_s", help="simulated time limit per scenario, s")
     g.add_argument("--hold", type=float, default=5.0, dest="hold_s", help="time inside the thresholds that ends a run, s")
@@ -237,6 +241,8 @@ def run(args: argparse.Namespace) -> int:
     unknown = sorted((set(args.scenarios) | set(args.scaling_scenarios)) - set(known))
     if unknown:
         raise ConfigError(f"--scenarios / --scaling-scenarios: unknown scenario(s) {unknown} (expected some of {known})")
+    if getattr(args, "start_goals", 0):
+        return _start_goals(robot, args)
     load0 = _load()
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print("  ..", m, flush=True))
     t0 = time.perf_counter()
@@ -258,4 +264,36 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
     else:
         print(_table(report))
+    return 0
+
+
+#: The OCP before issue 18 (hard rows, det(J J^T), the check at the OCP's threshold) and after.
+FREEZE_CONFIGS = {
+    "before": {"soft_constraints": False, "singularity_form": "det", "collision_avoidance": False,
+               "singularity_check_factor": 2.0},
+    "after": {"collision_avoidance": False},
+    "after+collisions": {},
+}
+
+
+def _start_goals(robot, args) -> int:
+    """``--start-goals N``: which seeded random reachable goals freeze at their start, per OCP."""
+    from mmpc.model.scenarios import load_scenarios
+    from mmpc.nmpc import Nmpc, NmpcConfig
+    from mmpc.nmpc.goals import random_goals, start_freezes
+
+    table = load_scenarios(variant=args.variant)
+    nmpcs = {name: Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, **changes))
+             for name, changes in FREEZE_CONFIGS.items()}
+    goals = random_goals(robot, table, args.start_goals, seed=1, collision=nmpcs["after+collisions"].ocp.collision)
+    frozen: dict[str, list] = {name: [] for name in nmpcs}
+    for g in goals:
+        for name, nmpc in nmpcs.items():
+            f, why = start_freezes(nmpc, g)
+            if f:
+                frozen[name].append(g.index)
+                print(f"goal {g.index} (start of scenario {g.scenario.id}, p_ref {np.round(g.p_ref, 3).tolist()}): "
+                      f"frozen with '{name}': {why}", flush=True)
+    print(f"{len(goals)} goals (seed 1, variant {args.variant}); frozen at their start: "
+          + "; ".join(f"{name}: {len(v)} {v}" for name, v in frozen.items()))
     return 0

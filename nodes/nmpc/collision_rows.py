@@ -3,9 +3,9 @@ own body, the floor and the obstacles, as CasADi functions of the prediction sta
 
 Every row is a clearance in centimetres, beyond the safety margin (row >= 0 is safe):
 
-    self rows (q only, base_link)        100 (sd_box(c_i(q); chassis or wam_base box) - r_i - margin)
-                                         100 (c_i,z(q) - z_floor - r_i - margin)
-                                         100 (|c_i(q) - c_j(q)| - r_i - r_j - margin)
+    self rows (q only, base_link)        100 (sd_box(c_i(q); chassis or wam_base box) - r_i - m_self)
+                                         100 (c_i,z(q) - z_floor - r_i - m_self)
+                                         100 (|c_i(q) - c_j(q)| - r_i - r_j - m_self)
     world rows (x = [p_world_ee, theta, q, yaw], obstacle parameters P)
                                          100 (sd_o(c_i^world) - r_i - margin)              each sphere i, slot o
                                          100 (sd2_o(b_m^world) - rho_m - margin)           each footprint circle m, slot o
@@ -113,9 +113,9 @@ def _slot_distance(P_o, point, footprint: bool):
 class CollisionRows:
     """The minimum-distance rows of one robot (module doc), as SX casadi.Functions."""
 
-    def __init__(self, collision: CollisionModel, kin: SymbolicKinematics, margin_m: float,
+    def __init__(self, collision: CollisionModel, kin: SymbolicKinematics, margin_m: float, self_margin_m: float,
                  k_self: int = 8, k_world: int = 8, k_foot: int = 4, prune_m: float = 0.05, samples: int = 4000, seed: int = 0):
-        self.collision, self.margin_m = collision, float(margin_m)
+        self.collision, self.margin_m, self.self_margin_m = collision, float(margin_m), float(self_margin_m)
         self.k_self, self.k_world, self.k_foot = int(k_self), int(k_world), int(k_foot)
         col = collision
         q = ca.SX.sym("q", 7)
@@ -138,7 +138,7 @@ class CollisionRows:
             return np.linalg.norm(np.maximum(a, 0), axis=-1) + np.minimum(a.max(-1), 0)
 
         rows, labels = [], []
-        m = self.margin_m
+        m = self.self_margin_m
 
         def sd_box_sx(p, c, s):
             return signed_distance_sx("box", p, ca.DM(c), ca.DM(s), 0.0)
@@ -166,6 +166,7 @@ class CollisionRows:
                         rows.append(ca.sqrt(ca.sumsqr(C[:, i] - C[:, j]) + 1e-12) - r[i] - r[j] - m)
                         labels.append(f"{links[i]}#{i}/{links[j]}#{j}")
         self.self_fn = ca.Function("mmpc_coll_self", [q], [CM_PER_M * ca.vertcat(*rows)], ["q"], ["rows_cm"])
+        m = self.margin_m
         # --- world rows (broad phase: each OCP row carries its obstacle and a one-hot sphere choice)
         x = ca.SX.sym("x", NX)
         p_ee, qx, yaw = x[0:3], x[12:19], x[19]
@@ -224,7 +225,7 @@ class CollisionRows:
         return sph, cir
 
     def self_clearances(self, q_points) -> np.ndarray:
-        """(len(q_points), n_self) clearances (cm, margin included: < 0 violates it) of every self row."""
+        """(len(q_points), n_self) clearances (cm, self margin included: < 0 violates it) of every self row."""
         Q = np.asarray(q_points, float)
         out = []
         for i in range(0, len(Q), 3):

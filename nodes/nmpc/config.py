@@ -83,6 +83,9 @@ class NmpcConfig:
       collision_margin_m             clearance the rows keep beyond the spheres (which already
                                      contain the shapes by 15 mm): the worst one-step error of the
                                      sphere centres at the limits of U (measured, README)
+      collision_self_margin_m        the same for the rows of the robot's own body and the floor:
+                                     functions of q alone, which integrates exactly, so only the
+                                     dip between their samples counts (measured, README)
       collision_substeps             the self rows (q only) at this many points of each period
                                      (the last one the period's end); obstacles at the end points
       collision_rows_self, collision_rows_world, collision_rows_footprint
@@ -141,10 +144,11 @@ class NmpcConfig:
     slack_hessian: float = 1e-2
     collision_avoidance: bool = True
     collision_margin_m: float = 0.015
+    collision_self_margin_m: float = 0.01
     collision_substeps: int = 2
-    collision_rows_self: int = 8
-    collision_rows_world: int = 8
-    collision_rows_footprint: int = 4
+    collision_rows_self: int = 6
+    collision_rows_world: int = 4
+    collision_rows_footprint: int = 2
     # --- the solver
     backend: Backend = "rti"
     rti_iterations: int = 10
@@ -191,9 +195,10 @@ class NmpcConfig:
             raise bad("singularity_check_factor", "a number in [1, singularity_margin_factor]")
         if not 0.0 < self.half_turn_threshold_rad < math.pi:
             raise bad("half_turn_threshold_rad", "a number in (0, pi)")
-        if not (isinstance(self.collision_margin_m, (int, float)) and math.isfinite(self.collision_margin_m)
-                and self.collision_margin_m >= 0):
-            raise bad("collision_margin_m", "a finite number >= 0 (m)")
+        for name in ("collision_margin_m", "collision_self_margin_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise bad(name, "a finite number >= 0 (m)")
         if self.singularity_form not in ("det", "log_det"):
             raise bad("singularity_form", "'det' or 'log_det'")
         if self.ipopt_hessian not in ("exact", "no_singularity_curvature"):

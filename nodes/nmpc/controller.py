@@ -340,12 +340,12 @@ class Nmpc:
                 return False
         return True
 
-    def _contact_rows(self, x: np.ndarray, q_points: list[np.ndarray]) -> np.ndarray:
+    def _contact_rows(self, x: np.ndarray | None, q_points: list[np.ndarray]) -> np.ndarray:
         """Clearances (cm) of the covering spheres over every candidate row (margin NOT included:
         < 0 is a contact): the self rows at each of q_points, the obstacle rows at state x."""
         col = self.ocp.collision
-        parts = [col.self_clearances(q_points).ravel() + 100.0 * col.margin_m]
-        if self._obstacles:
+        parts = [col.self_clearances(q_points).ravel() + 100.0 * col.self_margin_m]
+        if self._obstacles and x is not None:
             sph, cir = col.world_clearances(x, self._obstacles)
             parts += [100.0 * sph.ravel(), 100.0 * cir.ravel()]
         return np.concatenate(parts)
@@ -356,22 +356,26 @@ class Nmpc:
         also at the substeps before it), else the first row it would bring into contact. A row
         already in contact may not get worse."""
         ocp = self.ocp
-        if ocp.collision is None:
+        col = ocp.collision
+        if col is None:
             return None
         tau, Mc = self.config.tau_s, self.config.collision_substeps
         q0 = x_hat[12:19]
         q1 = q0 + tau * u_cmd[3:10]
-        base1 = integrate_base_pose(np.asarray(measured.base_pose, float), u_cmd[0:3], tau)
-        p1, R1 = self.robot.fk_world_ee(base1, q1)
-        x1 = np.concatenate([p1, R1.reshape(9, order="F"), q1, [base1[2]]])
-        now = self._contact_rows(x_hat, [q0] * Mc)
-        nxt = self._contact_rows(x1, [q0 + (j / Mc) * (q1 - q0) for j in range(1, Mc + 1)])
+        margin_cm = 100.0 * col.self_margin_m
+        rows = col.self_clearances([q0] + [q0 + (j / Mc) * (q1 - q0) for j in range(1, Mc + 1)]) + margin_cm
+        now, nxt = np.tile(rows[0], Mc), rows[1:].ravel()
+        if self._obstacles:
+            base1 = integrate_base_pose(np.asarray(measured.base_pose, float), u_cmd[0:3], tau)
+            p1, R1 = self.robot.fk_world_ee(base1, q1)
+            x1 = np.concatenate([p1, R1.reshape(9, order="F"), q1, [base1[2]]])
+            now = np.concatenate([now, *(100.0 * v.ravel() for v in col.world_clearances(x_hat, self._obstacles))])
+            nxt = np.concatenate([nxt, *(100.0 * v.ravel() for v in col.world_clearances(x1, self._obstacles))])
         bad = np.flatnonzero((nxt < -1e-3) & (nxt < now - 1e-6))
         if bad.size == 0:
             return None
         i = int(bad[np.argmin(nxt[bad])])
-        labels, n_self = ocp.collision.labels, ocp.collision.n_self
-        name = labels[i % n_self] if i < Mc * n_self else "an obstacle"
+        name = col.labels[i % col.n_self] if i < Mc * col.n_self else "an obstacle"
         return f"{name} {nxt[i] / 100.0:+.3f} m"
 
     def _fallback(self, t0, status, text, out: SolveOutcome, x_hat, measured, p_ref, R_ref, cold, seeded) -> NmpcResult:

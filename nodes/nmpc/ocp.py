@@ -20,7 +20,8 @@ through the bounds of x_0.
 the rows' multipliers), so the optimum of a feasible problem is unchanged and a linearisation
 that is slightly infeasible still has a best step. One slack per row kind and time point
 (L1 over them; within one kind at one instant the rows share it). Hard stay what the plant
-needs: U (wheel speeds as rows, joint speeds as bounds) and the joint limits of x_1..x_N.
+needs: U (wheel speeds as rows, joint speeds as bounds) and the joint limits of x_1..x_N (and
+the box's x, y faces at +-3 m, bounds: no start comes near them; rows would cost solve time).
 The rows of period k (its substeps and its end point x_{k+1}) are written on stage k, the end
 point as f_mm(x_k, u_k) (= x_{k+1} by the hard defect: the same NLP): so every stage k < N
 carries its slacks among its controls and the terminal stage only bounds, which is the stage
@@ -120,6 +121,7 @@ class NmpcOcp:
         self.collision: CollisionRows | None = None
         if config.collision_avoidance:
             self.collision = CollisionRows(collision_model(robot.variant), self.kin, config.collision_margin_m,
+                                           config.collision_self_margin_m,
                                            config.collision_rows_self, config.collision_rows_world,
                                            config.collision_rows_footprint)
         self.n_slots = MAX_OBSTACLES if self.collision is not None else 0
@@ -276,9 +278,10 @@ class NmpcOcp:
                 for j in range(1, M + 1):
                     stages.path(k, self.sing_scale * fns.singularity(q_at(j / M)) + s("singularity", j),
                                 self.sing_scale * self.c_min, _INF, kind="singularity", point=j, end=(j == M))
-                # (15c) the backed-off ee box at x_{k+1}, in cm (one slack for its six faces)
-                p_end = x_end[0:3]
-                stages.path(k, CM_PER_M * ca.vertcat(p_end - ca.DM(lo), ca.DM(hi) - p_end) + s("box", 0), 0.0, _INF,
+                # (15c) the backed-off ee box's floor and ceiling at x_{k+1}, in cm (one slack for both;
+                # its x, y faces at +-3 m stay bounds on x_{k+1}: no start or plan comes near them)
+                z_end = x_end[2]
+                stages.path(k, CM_PER_M * ca.vertcat(z_end - lo[2], hi[2] - z_end) + s("box", 0), 0.0, _INF,
                             kind="box", point=1, end=True)
                 if col is not None:
                     for j in range(1, Mc + 1):                                 # body, floor, self, in cm
@@ -315,8 +318,8 @@ class NmpcOcp:
         for k in range(1, self.N + 1):
             x = self.x_slice(k)
             lbw[x][12:19], ubw[x][12:19] = self.q_lower, self.q_upper               # (15c) q in Q, hard
-            if not self.soft:
-                lbw[x][0:3], ubw[x][0:3] = self.box_lower_m, self.box_upper_m       # (15c) ee box, backed off
+            n_box = 2 if self.soft else 3                                            # soft: z by rows
+            lbw[x][0:n_box], ubw[x][0:n_box] = self.box_lower_m[0:n_box], self.box_upper_m[0:n_box]  # (15c) ee box
         return lbw, ubw
 
     def set_initial_state(self, lbw: np.ndarray, ubw: np.ndarray, x_hat: np.ndarray) -> None:
