@@ -248,3 +248,20 @@ def test_collision_free_closed_loop(robot, checker, number):
         assert not r.converged
         last = np.array([st.q for st in r.states[-20:]])
         assert np.max(np.abs(np.diff(last, axis=0))) < 1e-3      # at rest
+
+
+def test_goals_that_froze_at_their_start_now_move(robot):
+    """Two of the seeded random reachable goals of `mmpc bench --start-goals 40` that froze with the
+    OCP before issue 18 (every solve "qp failed (hpipm status 2)"): they still freeze with that OCP,
+    and move off their start with the soft rows, log det and the kept iterate."""
+    from mmpc.nmpc.goals import random_goals, start_freezes
+    from mmpc.tools.bench_ocp import FREEZE_CONFIGS
+
+    after = Nmpc(robot, NmpcConfig(**NO_BUDGET))
+    before = Nmpc(robot, NmpcConfig(**NO_BUDGET, **FREEZE_CONFIGS["before"]))
+    goals = random_goals(robot, load_scenarios(), 40, seed=1, collision=after.ocp.collision)
+    for i in (26, 33):
+        frozen, why = start_freezes(before, goals[i])
+        assert frozen, (i, why)
+        frozen, why = start_freezes(after, goals[i])
+        assert not frozen, (i, why)

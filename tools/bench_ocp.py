@@ -270,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
 #: The OCP before issue 18 (hard rows, det(J J^T), the check at the OCP's threshold) and after.
 FREEZE_CONFIGS = {
     "before": {"soft_constraints": False, "singularity_form": "det", "collision_avoidance": False,
-               "singularity_check_factor": 2.0},
+               "singularity_check_factor": 2.0, "rti_keep_iterate": False},
     "after": {"collision_avoidance": False},
     "after+collisions": {},
 }

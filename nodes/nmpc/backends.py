@@ -130,8 +130,11 @@ class RtiBackend:
                          lbx=lbw - w, ubx=ubw - w)
             stats = self._qp.stats()
             if not stats.get("success", False):
-                status = Status.SOLVER_FAILED
                 text = f"qp failed (hpipm status {stats.get('return_status', '?')}) at iteration {it}"
+                if it == 1 or not cfg.rti_keep_iterate:
+                    status = Status.SOLVER_FAILED
+                else:   # the iterate of the QPs that solved is kept, as when the iteration budget ends
+                    text += f"; iterate {it - 1} kept"
                 break
             dw = r["x"].full().ravel()
             if not np.all(np.isfinite(dw)):

@@ -102,6 +102,10 @@ class NmpcConfig:
       rti_iteration_budget_s         ... and starting no further iteration that would end after this
                                      much wall time (None: no limit; a solve stays usable, unlike
                                      one that overruns time_budget_s)
+      rti_keep_iterate               a QP that fails after the first one ends the SQP with the
+                                     iterate of the QPs that solved (as the iteration budget does)
+                                     instead of failing the solve (issue 18: HPIPM's iteration limit
+                                     at the 9th SQP iteration froze two random goals at their start)
       qp_max_iter, qp_tol            HPIPM's iteration limit and complementarity tolerance ("rti")
       max_iter, ipopt_tol            IPOPT's iteration limit and tolerance
       ipopt_hessian                  "exact" (the paper's IPOPT) or "no_singularity_curvature": the
@@ -154,6 +158,7 @@ class NmpcConfig:
     rti_iterations: int = 10
     rti_step_tol: float = 1e-2
     rti_iteration_budget_s: float | None = 0.013  # 10 iterations with four (15e) rows a stage: README
+    rti_keep_iterate: bool = True
     qp_max_iter: int = 50
     qp_tol: float = 1e-10
     max_iter: int = 200
