@@ -230,10 +230,11 @@ def contacts_along(checker, result, tol_m=1e-3):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("number", [5, 2])
+@pytest.mark.parametrize("number", [4, 2])
 def test_collision_free_closed_loop(robot, checker, number):
     """With collision avoidance (the default), no state of the loop has a contact deeper than 1 mm
-    (PyBullet, exact shapes); scenario 5 converges, scenario 2 (tool up at z 0.5 m) ends at rest."""
+    (PyBullet, exact shapes); scenario 4 converges (late: the upper arm rides the chassis row, README),
+    scenario 2 (tool up at z 0.5 m) ends at rest short of its goal."""
     s = load_scenarios()[number]
     nmpc = Nmpc(robot, NmpcConfig(**NO_BUDGET))
     r = run_scenario(s, nmpc, t_max_s=180.0, hold_s=5.0, keep_states=True)
@@ -242,7 +243,7 @@ def test_collision_free_closed_loop(robot, checker, number):
           f"{r.position_error_m[-1]:.4f} m, failures {r.failures}, fallbacks {su['fallbacks']}")
     assert contacts_along(checker, r) == []
     assert r.max_u_violation <= 1e-9 and r.max_joint_violation_rad <= 1e-9
-    if number == 5:
+    if number == 4:
         assert r.converged
     else:
         assert not r.converged

@@ -213,7 +213,7 @@ def _table(report: dict) -> str:
             sc = cl[b]["scenarios"].get(s)
             settled = sc["settled_at_s"] if sc else None
             vals.append(f"{settled:>14.2f}" if settled is not None else
-                        f"{'rest ' + format(sc['final_position_error_m'], '.3f') + ' m':>14}" if sc else f"{'-':>14}")
+                        f"{'short ' + format(sc['final_position_error_m'], '.3f') + ' m':>14}" if sc else f"{'-':>14}")
         lines.append(f"  scenario {s:<20}" + "".join(vals))
     if "horizons" in report:
         hz = report["horizons"]
