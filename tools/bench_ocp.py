@@ -63,6 +63,9 @@ def add_arguments(parser) -> None:
                    help="instead: N seeded random reachable goals from the Table 1 starts, 25 periods each, with the "
                         "OCP before issue 18 (hard rows, det) and after (soft rows, log det; with and without "
                         "collisions): which never move off their start")
+    g.add_argument("--contacts", action="store_true",
+                   help="instead: the scenarios with the collision rows (no budgets), every state checked for contacts "
+                        "by PyBullet on the exact shapes (1 mm): converged, at rest or short, and the contacts")
     g.add_argument("--variant", default="paper", help="robot variant (default paper)")
     g.add_argument("--t-max", type=float, default=180.0, dest="t_max_s", help="simulated time limit per scenario, s")
     g.add_argument("--hold", type=float, default=5.0, dest="hold_s", help="time inside the thresholds that ends a run, s")
@@ -243,6 +246,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--scenarios / --scaling-scenarios: unknown scenario(s) {unknown} (expected some of {known})")
     if getattr(args, "start_goals", 0):
         return _start_goals(robot, args)
+    if getattr(args, "contacts", False):
+        return _contacts(robot, args)
     load0 = _load()
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print("  ..", m, flush=True))
     t0 = time.perf_counter()
@@ -296,4 +301,36 @@ def _start_goals(robot, args) -> int:
                       f"frozen with '{name}': {why}", flush=True)
     print(f"{len(goals)} goals (seed 1, variant {args.variant}); frozen at their start: "
           + "; ".join(f"{name}: {len(v)} {v}" for name, v in frozen.items()))
+    return 0
+
+
+def _contacts(robot, args) -> int:
+    """``--contacts``: each scenario with the collision rows, its states checked by PyBullet."""
+    from mmpc.model.scenarios import load_scenarios
+    from mmpc.nmpc import Nmpc, NmpcConfig
+    from mmpc.nmpc.closed_loop import run_scenario
+    from mmpc.plant.contacts import ContactChecker
+
+    table = load_scenarios(variant=args.variant)
+    nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    checker = ContactChecker.standalone(args.variant)
+    try:
+        for s in args.scenarios:
+            r = run_scenario(table[s], nmpc, t_max_s=args.t_max_s, hold_s=args.hold_s, keep_states=True)
+            states_in_contact, deepest = 0, 0.0
+            for m in r.states:
+                checker.set_configuration(m.q, m.base_pose)
+                found = checker.contacts(1e-3)
+                if found:
+                    states_in_contact += 1
+                    deepest = max(deepest, found[0].depth_m)
+            last = np.array([m.q for m in r.states[-20:]])
+            rest = float(np.max(np.abs(np.diff(last, axis=0)))) < 1e-3
+            outcome = f"converged at {r.settled_at_s:.2f} s" if r.converged else \
+                f"{'at rest' if rest else 'moving'}, {r.position_error_m[-1]:.4f} m short"
+            print(f"{args.variant} scenario {s}: {outcome}; states with a contact > 1 mm: {states_in_contact} "
+                  f"(deepest {deepest * 1e3:.1f} mm); failures {r.failures}; min det(JJ^T) "
+                  f"{float(np.min(r.manipulability[1:])):.2e}", flush=True)
+    finally:
+        checker.close()
     return 0
