@@ -266,3 +266,27 @@ def test_goals_that_froze_at_their_start_now_move(robot):
         assert frozen, (i, why)
         frozen, why = start_freezes(after, goals[i])
         assert not frozen, (i, why)
+
+
+@pytest.mark.slow
+def test_an_obstacle_on_the_way_is_avoided():
+    """`pedestal` scenario 5 with a ball on the tool's straight path (set_obstacles): with the rows
+    every covering sphere stays clear of it (they contain the arm's shapes) and the goal is
+    reached; without them the arm passes through it (the check can fail)."""
+    from mmpc.model.obstacles import Obstacle
+
+    robot = RobotModel.load("pedestal")
+    s = load_scenarios(variant="pedestal")[5]
+    ball = (Obstacle("ball", "sphere", (-1.0, 0.0, 1.05), (0.15,)),)
+    clearance = {}
+    for on in (True, False):
+        nmpc = Nmpc(robot, NmpcConfig(collision_avoidance=on, **NO_BUDGET))
+        nmpc.set_obstacles(ball)
+        r = run_scenario(s, nmpc, t_max_s=60.0, hold_s=3.0, keep_states=True)
+        assert r.converged
+        col = (nmpc if on else Nmpc(robot, NmpcConfig(**NO_BUDGET))).ocp.collision
+        clearance[on] = min(float(np.min(col.world_clearances(state_from_measurement(m.base_pose, m.q, robot), ball)[0]))
+                            for m in r.states)
+    print(f"\nleast sphere clearance to the ball: with the rows {clearance[True]:.4f} m, without {clearance[False]:.4f} m")
+    assert clearance[True] >= 0.0
+    assert clearance[False] < 0.0
