@@ -13,9 +13,10 @@ Failure handling (``result.fallback``):
 - ``none``: the solver's first control, checked against U (|H u|_inf <= omega_max,
   |qdot|_inf <= qdot_max) and clipped onto it if it is outside by no more than
   ``command_tol`` (relative; ``result.clipped``), else the solve counts as failed;
-- the command must also keep det(J J^T) >= the OCP's threshold (``singularity_margin_factor``
-  * eps) at the next instant (exact joint integration),
-  or raise it; else the solve counts as failed (``Status.SINGULAR_STEP``);
+- the command must also keep det(J J^T) >= ``singularity_check_factor`` * eps at the next
+  instant (exact joint integration), or raise it; else the solve counts as failed
+  (``Status.SINGULAR_STEP``); and it must bring no covering sphere into contact with the body,
+  the floor or an obstacle (``Status.COLLISION_STEP``);
 - ``shifted``: the solve failed or overran ``time_budget_s``: the next control of the last
   good solution, if the rest of that plan, simulated from the measured state with the
   prediction model, still meets the OCP's constraints;
