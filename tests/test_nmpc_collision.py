@@ -290,3 +290,26 @@ def test_an_obstacle_on_the_way_is_avoided():
     print(f"\nleast sphere clearance to the ball: with the rows {clearance[True]:.4f} m, without {clearance[False]:.4f} m")
     assert clearance[True] >= 0.0
     assert clearance[False] < 0.0
+
+
+def test_exact_penalty_leaves_a_feasible_optimum_unchanged(robot):
+    """On states where the hard OCP is feasible, the soft one (slacks, L1 penalty) reaches the same
+    optimum: costs within 1e-6 relative, first controls within 1e-5, slacks zero (the SQP iterated
+    to convergence; no collision rows, so that both are the same problem but for the slacks)."""
+    sc = load_scenarios()
+    conv = dict(rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12, collision_avoidance=False, **NO_BUDGET)
+    hard = Nmpc(robot, NmpcConfig(soft_constraints=False, **conv))
+    soft = Nmpc(robot, NmpcConfig(**conv))
+    walk = Nmpc(robot, NmpcConfig(collision_avoidance=False, **NO_BUDGET))
+    cases = [(sc[2], KinematicPlant(robot, sc[2].initial_base_pose, sc[2].initial_q).measure())]
+    for i, k in ((5, 60), (6, 50)):       # into the loops, where (15e) is active (det at 2 eps)
+        r = run_scenario(sc[i], walk, t_max_s=k * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True)
+        cases.append((sc[i], r.states[-1]))
+    for s, m in cases:
+        hard.reset()
+        soft.reset()
+        a, b = hard.solve(m, (s.p_ref, s.R_ref)), soft.solve(m, (s.p_ref, s.R_ref))
+        assert a.status == Status.SOLVED and b.status == Status.SOLVED and a.converged and b.converged
+        assert abs(a.cost - b.cost) / abs(a.cost) < 1e-6, (s.id, a.cost, b.cost)
+        np.testing.assert_allclose(a.command, b.command, atol=1e-5)
+        assert np.max(soft.ocp.slacks(soft._w)) < 1e-8
