@@ -14,7 +14,7 @@ from mmpc.model.robot import RobotModel
 from mmpc.nmpc import NmpcConfig
 from mmpc.nmpc.backends import RtiBackend
 from mmpc.nmpc.closed_loop import integrate_base_pose
-from mmpc.nmpc.ocp import NP, NmpcOcp, ldl_pivots
+from mmpc.nmpc.ocp import NmpcOcp, ldl_pivots
 
 
 @pytest.fixture(scope="module")

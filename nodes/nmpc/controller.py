@@ -33,7 +33,7 @@ import numpy as np
 from mmpc.model.mecanum import scale_to_wheel_limit
 from mmpc.model.pose import orientation_error_metric, project_so3, rotation_angle
 from mmpc.model.obstacles import Obstacle
-from mmpc.model.prediction import NU, NX
+from mmpc.model.prediction import NU
 from mmpc.model.robot import RobotModel
 from mmpc.nmpc.backends import SolveOutcome, Status, make_backend
 from mmpc.nmpc.config import NmpcConfig

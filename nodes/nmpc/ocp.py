@@ -55,17 +55,15 @@ import casadi as ca
 import numpy as np
 
 from mmpc.model.collision import collision_model
-from mmpc.model.obstacles import MAX_OBSTACLES
 from mmpc.model.prediction import NU, NX, PredictionModel, PredictionState
 from mmpc.model.robot import RobotModel
 from mmpc.model.symbolic import SymbolicKinematics
 from mmpc.nmpc.collision_rows import CM_PER_M, CollisionRows
 from mmpc.nmpc.config import NmpcConfig
 
-__all__ = ["NmpcOcp", "NP", "NP_REF", "ldl_pivots", "StageFunctions"]
+__all__ = ["NmpcOcp", "NP_REF", "ldl_pivots", "StageFunctions"]
 
 NP_REF = 12  # parameters of the reference: p_ref (3), f(R_ref) (9)
-NP = NP_REF  # (kept for callers that build the objective alone: it reads p[0:12] only)
 _INF = np.inf
 
 
@@ -124,7 +122,6 @@ class NmpcOcp:
                                            config.collision_self_margin_m,
                                            config.collision_rows_self, config.collision_rows_world,
                                            config.collision_rows_footprint)
-        self.n_slots = MAX_OBSTACLES if self.collision is not None else 0
         self.np = NP_REF + (self.collision.n_params if self.collision is not None else 0)
         # slacks per stage: one per (row kind, point of the period)
         M, Mc = config.singularity_substeps, config.collision_substeps
@@ -147,7 +144,6 @@ class NmpcOcp:
         # rows of g of the singularity constraint strictly between x_0 and x_1: their lower bound is
         # set per solve (the controller: not below the measured state's value, if under c_min)
         self.first_substep_rows = layout.rows("singularity", stage=0, before_end=True)
-        self.obstacle_rows = layout.rows("obstacle")
 
     # ------------------------------------------------------------------ layout
     def x_slice(self, k: int) -> slice:
