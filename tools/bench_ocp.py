@@ -35,7 +35,9 @@ def _ints(text: str) -> list[int]:
 
 
 #: Solver set-ups the benchmark knows besides the backends themselves: name -> NmpcConfig changes.
-VARIANTS = {"ipopt-nsc": {"backend": "ipopt", "ipopt_hessian": "no_singularity_curvature"}}
+VARIANTS = {"ipopt-nsc": {"backend": "ipopt", "ipopt_hessian": "no_singularity_curvature"},
+            # the RTI without the collision rows (issue 13): `--collisions` runs it beside "rti"
+            "rti-nocol": {"backend": "rti", "collision_avoidance": False}}
 
 
 def _names(text: str) -> list[str]:
@@ -55,6 +57,15 @@ def add_arguments(parser) -> None:
     g.add_argument("--scenarios", type=_ints, default=list(range(1, 9)), help="Table 1 scenarios (default 1-8)")
     g.add_argument("--backends", type=_names, default=["rti", "ipopt"],
                    help="backends (default rti,ipopt; also ipopt-nsc: IPOPT without the (15e) rows' curvature)")
+    g.add_argument("--collisions", action="store_true",
+                   help="the RTI with and without the collision rows side by side (= --backends rti,rti-nocol)")
+    g.add_argument("--start-goals", type=int, default=0, metavar="N",
+                   help="instead: N seeded random reachable goals from the Table 1 starts, 25 periods each, with the "
+                        "OCP before issue 18 (hard rows, det) and after (soft rows, log det; with and without "
+                        "collisions): which never move off their start")
+    g.add_argument("--contacts", action="store_true",
+                   help="instead: the scenarios with the collision rows (no budgets), every state checked for contacts "
+                        "by PyBullet on the exact shapes (1 mm): converged, at rest or short, and the contacts")
     g.add_argument("--variant", default="paper", help="robot variant (default paper)")
     g.add_argument("--t-max", type=float, default=180.0, dest="t_max_s", help="simulated time limit per scenario, s")
     g.add_argument("--hold", type=float, default=5.0, dest="hold_s", help="time inside the thresholds that ends a run, s")
@@ -194,6 +205,9 @@ def _table(report: dict) -> str:
     if "ratio" in report:
         r = report["ratio"]
         lines.append(f"  {'median fast/ipopt':<28}{r['fast_over_ipopt_median']:>14.4f}   (ipopt/fast = {r['speedup_median']:.1f}x)")
+    if "collision_ratio" in report:
+        r = report["collision_ratio"]
+        lines.append(f"  {'median rti/rti-nocol':<28}{r['median']:>14.3f}   (max {r['max']:.3f})")
     lines.append("")
     lines.append("settling time (s) per scenario " + "".join(f"{b:>14}" for b in backends))
     for s in report["scenarios"]:
@@ -201,7 +215,8 @@ def _table(report: dict) -> str:
         for b in backends:
             sc = cl[b]["scenarios"].get(s)
             settled = sc["settled_at_s"] if sc else None
-            vals.append(f"{settled:>14.2f}" if settled is not None else f"{'not conv.':>14}")
+            vals.append(f"{settled:>14.2f}" if settled is not None else
+                        f"{'short ' + format(sc['final_position_error_m'], '.3f') + ' m':>14}" if sc else f"{'-':>14}")
         lines.append(f"  scenario {s:<20}" + "".join(vals))
     if "horizons" in report:
         hz = report["horizons"]
@@ -222,11 +237,17 @@ def run(args: argparse.Namespace) -> int:
     from mmpc.errors import ConfigError
     from mmpc.model.scenarios import load_scenarios
 
+    if getattr(args, "collisions", False):
+        args.backends = ["rti", "rti-nocol"]
     robot = RobotModel.load(args.variant)
     known = sorted(load_scenarios(variant=args.variant))
     unknown = sorted((set(args.scenarios) | set(args.scaling_scenarios)) - set(known))
     if unknown:
         raise ConfigError(f"--scenarios / --scaling-scenarios: unknown scenario(s) {unknown} (expected some of {known})")
+    if getattr(args, "start_goals", 0):
+        return _start_goals(robot, args)
+    if getattr(args, "contacts", False):
+        return _contacts(robot, args)
     load0 = _load()
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print("  ..", m, flush=True))
     t0 = time.perf_counter()
@@ -236,6 +257,9 @@ def run(args: argparse.Namespace) -> int:
     if "rti" in cl and "ipopt" in cl:
         ratio = cl["rti"]["median_ms"] / cl["ipopt"]["median_ms"]
         report["ratio"] = {"fast_over_ipopt_median": ratio, "speedup_median": 1.0 / ratio}
+    if "rti" in cl and "rti-nocol" in cl:
+        report["collision_ratio"] = {"median": cl["rti"]["median_ms"] / cl["rti-nocol"]["median_ms"],
+                                     "max": cl["rti"]["max_ms"] / cl["rti-nocol"]["max_ms"]}
     if not args.no_scaling:
         sel = {s: (states[s][0], states[s][1][: args.scaling_steps]) for s in args.scaling_scenarios if s in states}
         report["horizons"] = bench_horizons(robot, sel, args.horizons, args.backends, say)
@@ -245,4 +269,68 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
     else:
         print(_table(report))
+    return 0
+
+
+#: The OCP before issue 18 (hard rows, det(J J^T), the check at the OCP's threshold) and after.
+FREEZE_CONFIGS = {
+    "before": {"soft_constraints": False, "singularity_form": "det", "collision_avoidance": False,
+               "singularity_check_factor": 2.0, "rti_keep_iterate": False},
+    "after": {"collision_avoidance": False},
+    "after+collisions": {},
+}
+
+
+def _start_goals(robot, args) -> int:
+    """``--start-goals N``: which seeded random reachable goals freeze at their start, per OCP."""
+    from mmpc.model.scenarios import load_scenarios
+    from mmpc.nmpc import Nmpc, NmpcConfig
+    from mmpc.nmpc.goals import random_goals, start_freezes
+
+    table = load_scenarios(variant=args.variant)
+    nmpcs = {name: Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, **changes))
+             for name, changes in FREEZE_CONFIGS.items()}
+    goals = random_goals(robot, table, args.start_goals, seed=1, collision=nmpcs["after+collisions"].ocp.collision)
+    frozen: dict[str, list] = {name: [] for name in nmpcs}
+    for g in goals:
+        for name, nmpc in nmpcs.items():
+            f, why = start_freezes(nmpc, g)
+            if f:
+                frozen[name].append(g.index)
+                print(f"goal {g.index} (start of scenario {g.scenario.id}, p_ref {np.round(g.p_ref, 3).tolist()}): "
+                      f"frozen with '{name}': {why}", flush=True)
+    print(f"{len(goals)} goals (seed 1, variant {args.variant}); frozen at their start: "
+          + "; ".join(f"{name}: {len(v)} {v}" for name, v in frozen.items()))
+    return 0
+
+
+def _contacts(robot, args) -> int:
+    """``--contacts``: each scenario with the collision rows, its states checked by PyBullet."""
+    from mmpc.model.scenarios import load_scenarios
+    from mmpc.nmpc import Nmpc, NmpcConfig
+    from mmpc.nmpc.closed_loop import run_scenario
+    from mmpc.plant.contacts import ContactChecker
+
+    table = load_scenarios(variant=args.variant)
+    nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    checker = ContactChecker.standalone(args.variant)
+    try:
+        for s in args.scenarios:
+            r = run_scenario(table[s], nmpc, t_max_s=args.t_max_s, hold_s=args.hold_s, keep_states=True)
+            states_in_contact, deepest = 0, 0.0
+            for m in r.states:
+                checker.set_configuration(m.q, m.base_pose)
+                found = checker.contacts(1e-3)
+                if found:
+                    states_in_contact += 1
+                    deepest = max(deepest, found[0].depth_m)
+            last = np.array([m.q for m in r.states[-20:]])
+            rest = float(np.max(np.abs(np.diff(last, axis=0)))) < 1e-3
+            outcome = f"converged at {r.settled_at_s:.2f} s" if r.converged else \
+                f"{'at rest' if rest else 'moving'}, {r.position_error_m[-1]:.4f} m short"
+            print(f"{args.variant} scenario {s}: {outcome}; states with a contact > 1 mm: {states_in_contact} "
+                  f"(deepest {deepest * 1e3:.1f} mm); failures {r.failures}; min det(JJ^T) "
+                  f"{float(np.min(r.manipulability[1:])):.2e}", flush=True)
+    finally:
+        checker.close()
     return 0
