@@ -33,6 +33,10 @@ nodes:
         ee_box_lower_m: &ee_box_lower_m [-3.0, -3.0, 0.4]
         ee_box_upper_m: &ee_box_upper_m [3.0, 3.0, 1.43]
         eps_manipulability: &eps_manipulability 1.0e-6
+        # the arm kept off the chassis, the floor, itself and the obstacles (issue 13); false is
+        # the paper's OCP, which reaches all eight Table 1 goals by passing the arm through the
+        # chassis (the plant counts the contacts): README, "The robot's body"
+        collision_avoidance: true
       convergence:          # the goal is reached when both errors stay below these for hold_s
         # on the planner's feedback (the estimator's pose), half the paper's 1 mm and a quarter
         # of its E^theta 1e-5 (half the angle): the plant's true error, which the table and the
