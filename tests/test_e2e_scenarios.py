@@ -1,9 +1,12 @@
 """The paper's eight scenarios through the whole multiprocess stack, in lockstep (slow).
 
 One module fixture runs ``mmpc scenarios``' engine over launch_configs/scenario_1..8.yaml
-(router, logger, planner, estimator, plant: each its own process), then every scenario is
-checked on its own log, read with rosbags (not the project's report module) as well as
-through the runner's table.
+(router, logger, planner, estimator, plant: each its own process) with the paper's OCP, i.e.
+``collision_avoidance: false`` (the documented switch), then every scenario is checked on its
+own log, read with rosbags (not the project's report module) as well as through the runner's
+table: all eight converge, as in the paper, and the plant's contact count shows what that costs
+(the arm passes through the chassis). The collision-aware default is tested in
+tests/test_e2e_collisions.py.
 """
 from __future__ import annotations
 
@@ -20,13 +23,15 @@ pytestmark = pytest.mark.slow
 
 TIME_LIMIT_S = 180.0  # simulated
 POS_TOL_M, ORI_TOL = 1e-3, 1e-5  # the paper's thresholds, judged at the plant (ground truth)
+PAPER_OCP = "nodes.planner.params.nmpc.collision_avoidance=false"
 
 
 @pytest.fixture(scope="module")
 def eight(tmp_path_factory):
     out = tmp_path_factory.mktemp("scenarios")
     results = run_scenarios(requests_for(), out, mode="lockstep", time_limit_s=TIME_LIMIT_S,
-                            pos_tol_m=POS_TOL_M, ori_tol=ORI_TOL, progress=sys.stdout)
+                            pos_tol_m=POS_TOL_M, ori_tol=ORI_TOL, progress=sys.stdout,
+                            extra_sets=[PAPER_OCP])
     return out, {r.name: r for r in results}
 
 
@@ -52,9 +57,12 @@ def test_scenario_converges(eight, scenario_id):
     t_end_s = (stamp_ns(log["/ground_truth/ee_pose"][-1][1].header)) * 1e-9
     assert t_end_s <= TIME_LIMIT_S
 
-    # no constraint violated at the plant (its monitor checks every physics step on the true state)
+    # no constraint of the paper violated at the plant (its monitor checks every physics step on
+    # the true state); contacts are counted apart: the paper's OCP does not know the robot's body
     episodes = plant_violation_episodes(log)
-    assert episodes and all(v == 0 for v in episodes.values()), f"{r.name}: {episodes}"
+    assert "violation.contact.episodes" in episodes, f"{r.name}: the plant checked no contacts: {episodes}"
+    paper = {k: v for k, v in episodes.items() if not k.startswith("violation.contact")}
+    assert paper and all(v == 0 for v in paper.values()), f"{r.name}: {episodes}"
 
     # lockstep: one state, one command, each command answering a joint state by its stamp
     js_stamps = [stamp_ns(m.header) for _, m in log["/joint_states"]]
@@ -66,7 +74,16 @@ def test_scenario_converges(eight, scenario_id):
     assert s["converged"] and s["settling_time_s"] <= t_end_s
     assert s["final_position_error_m"] == pytest.approx(e_p, abs=1e-12)
     assert s["final_orientation_error"] == pytest.approx(e_theta, abs=1e-12)
-    assert s["constraint_violations"] == 0 and s["solves"] == len(log["/solver_stats"])
+    assert s["constraint_violations"] == s["contact_episodes"] and s["solves"] == len(log["/solver_stats"])
+
+
+def test_the_paper_ocp_passes_the_arm_through_the_chassis(eight):
+    """Issue 13: without the collision rows the upper arm goes through the top plate on the way
+    to the tool-up goals; the plant sees it (the check can fail)."""
+    _, results = eight
+    for sid in (1, 7):
+        s = results[f"scenario_{sid}"].summary
+        assert s["contact_episodes"] >= 1 and s["contacts_worst_mm"].get("base_link/wam_link3", 0.0) > 30.0, s
 
 
 def test_the_table_and_the_figures_are_written(eight):

@@ -166,7 +166,9 @@ def test_soft_qp_returns_a_step_where_the_hard_one_is_infeasible(robot):
 
 def test_a_command_that_makes_a_contact_is_refused(robot):
     """An iterate whose first control folds the forearm into the upper arm at full speed is
-    refused (Status.COLLISION_STEP), like the singularity one."""
+    never sent whole: the controller sends the largest fraction of it that makes no contact at
+    the next instant (the backtracking of ``Nmpc._safe_step``), or refuses it
+    (Status.COLLISION_STEP, the zero command) when no fraction does."""
     s = load_scenarios()[5]
     nmpc = Nmpc(robot, NmpcConfig(**NO_BUDGET))
     col = nmpc.ocp.collision
@@ -196,8 +198,15 @@ def test_a_command_that_makes_a_contact_is_refused(robot):
 
     nmpc.backend.solve = bad_iterate
     r = nmpc.solve(m, (s.p_ref, s.R_ref))
-    assert r.status == Status.COLLISION_STEP, r.status_text
-    assert r.fallback == "zero"
+    if r.status == Status.COLLISION_STEP:
+        assert r.fallback == "zero"
+    else:
+        assert r.status == Status.SOLVED and "scaled by" in r.status_text, r.status_text
+        fraction = float(r.status_text.split("scaled by ")[1].split()[0])
+        np.testing.assert_allclose(r.qdot, fraction * qdot, atol=1e-12)
+        assert fraction < 1.0
+    # whatever was sent keeps every covering sphere out of contact at the next instant
+    assert np.min(col.self_clearances([q + 0.15 * r.qdot])) / CM_PER_M + col.self_margin_m > -1e-5
 
 
 def test_set_obstacles_changes_parameters_not_structure(robot):

@@ -196,7 +196,9 @@ def test_half_turn_direction(robot, scenarios):
 
 def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot, scenarios):
     """A solver iterate whose first control takes det(J J^T) below eps at the next instant (as a
-    real-time iteration cut off by its budget can return) is refused: the fallback answers."""
+    real-time iteration cut off by its budget can return) is never sent whole: the largest
+    fraction of it that keeps the threshold is sent (``Nmpc._safe_step``), or, when none does,
+    it is refused and the fallback answers."""
     nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
     s = scenarios[1]
     measured = start_of(robot, s)
@@ -219,6 +221,10 @@ def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot,
 
     nmpc.backend.solve = bad_iterate
     r = nmpc.solve(measured, (s.p_ref, s.R_ref))
-    assert r.status == Status.SINGULAR_STEP
-    assert r.fallback in ("shifted", "zero")
+    if r.status == Status.SINGULAR_STEP:
+        assert r.fallback in ("shifted", "zero")
+    else:
+        assert r.status == Status.SOLVED and "scaled by" in r.status_text, r.status_text
+        fraction = float(r.status_text.split("scaled by ")[1].split()[0])
+        assert fraction < 1.0 and np.allclose(r.qdot, fraction * qdot_bad)
     assert robot.manipulability(q0 + tau * r.qdot) >= min(nmpc.config.eps_manipulability, robot.manipulability(q0))

@@ -25,6 +25,7 @@ EXERCISED_BY = {
     "common.yaml": "test_e2e_scenarios:test_scenario_converges",  # included by every scenario file
     **{f"obstacles_{k}.yaml": "test_obstacles_e2e:test_obstacle_scenario_avoids_its_obstacles"
        for k in ("table", "pillar", "shelf")},
+    "pedestal.yaml": "test_e2e_collisions:test_a_reachable_goal_on_the_real_robot_converges_with_no_contact",
 }
 
 

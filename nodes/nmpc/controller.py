@@ -211,10 +211,8 @@ class Nmpc:
             if u_cmd is None:
                 status, text = Status.OUTSIDE_U, f"command outside U by {violation:.3g} (relative)"
             clipped = violation > 0.0
-        if status == Status.SOLVED and not self._step_keeps_manipulability(x_hat, u_cmd):
-            status, text = Status.SINGULAR_STEP, "command would take det(J J^T) below the OCP's threshold at the next instant"
-        if status == Status.SOLVED and (hit := self._step_collides(x_hat, measured, u_cmd)) is not None:
-            status, text = Status.COLLISION_STEP, f"command would make a contact at the next instant ({hit})"
+        if status == Status.SOLVED:
+            u_cmd, status, text = self._safe_step(x_hat, measured, u_cmd, text)
         if status != Status.SOLVED:
             return self._fallback(t0, status, text, out, x_hat, measured, p_ref, R_ref, cold, seeded)
         # success: keep the solution as the warm start and as the plan for the fallback
@@ -289,6 +287,31 @@ class Nmpc:
         if rows.size:
             floor = self._first_period_floor(float(self.ocp.sx.singularity(x_hat[12:19])))
             self.backend.lbg[rows] = self.ocp.sing_scale * floor
+
+    #: Fractions of the solver's first control tried, in order, when the whole of it fails the
+    #: next-instant checks: U is convex and holds 0, so each is in U; a shorter step along the
+    #: solver's direction stays where the linearisation is accurate.
+    STEP_FRACTIONS = (1.0, 0.5, 0.25, 0.125, 0.0625)
+
+    def _safe_step(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray,
+                   text: str) -> tuple[np.ndarray, Status, str]:
+        """The largest fraction of the command that keeps (15e) and makes no contact at the next
+        instant (a backtracking line search on the first control), or the reason none does.
+
+        Near a start just above the singularity threshold the linearised det(J J^T) is a poor
+        guide over a whole period: the full first control of a far goal can cross the threshold
+        while half of it does not; the next solve then starts from a state the linearisation
+        fits better (issue 18: such goals used to freeze, every full command refused)."""
+        for alpha in self.STEP_FRACTIONS:
+            u = u_cmd if alpha == 1.0 else alpha * u_cmd
+            if not self._step_keeps_manipulability(x_hat, u):
+                why = Status.SINGULAR_STEP, "command would take det(J J^T) below the OCP's threshold at the next instant"
+                continue
+            if (hit := self._step_collides(x_hat, measured, u)) is not None:
+                why = Status.COLLISION_STEP, f"command would make a contact at the next instant ({hit})"
+                continue
+            return u, Status.SOLVED, text if alpha == 1.0 else f"{text}; first control scaled by {alpha:g} ({why[1]})"
+        return u_cmd, why[0], why[1]
 
     def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
         """Does the command keep det(J J^T) >= singularity_check_factor * eps at the next instant?
