@@ -1,4 +1,4 @@
-# Two commands for a newcomer: `make demo` (set up, run the default scenario, print a summary
+# Two commands for a newcomer: `make demo` (set up, run Table 1 scenario 4, print a summary
 # and write figures) and `make test` (set up, run the whole suite). Everything lives in .venv.
 PYTHON ?= python3
 VENV   ?= .venv
@@ -18,7 +18,7 @@ test: setup
 	$(BIN)/python -m pytest
 
 demo: setup
-	$(BIN)/mmpc scenarios --only 1 --out runs/demo
+	$(BIN)/mmpc scenarios --only 4 --out runs/demo
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -5,7 +5,7 @@ reachability study (README, "Reachability") finds no contact-free pose for the t
 1, 2, 7 and 8 in either variant; the rest are reachable. Here: an unreachable goal ends at rest,
 said so (``gave_up`` -> ``unreachable`` in the table) in bounded time, with no contact and no
 violation at the plant; a reachable goal on the real robot's geometry (``pedestal.yaml``,
-scenario 5) converges with no contact. Judged from the plant's ground truth and its monitor.
+scenario 5) converges with no contact, in lockstep and in real time (no deadline missed). Judged from the plant's ground truth and its monitor.
 """
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ from mmpc.tools.scenarios import RunRequest, run_scenarios
 pytestmark = pytest.mark.slow
 
 
-def _run(tmp_path, name: str, path):
-    (r,) = run_scenarios([RunRequest(name, path)], tmp_path, mode="lockstep", time_limit_s=180.0,
+def _run(tmp_path, name: str, path, mode: str = "lockstep"):
+    (r,) = run_scenarios([RunRequest(name, path)], tmp_path, mode=mode, time_limit_s=180.0,
                          figures=False, progress=sys.stdout)
     assert r.exit_code == 0, log_tail(r.log)
     return r, read_log(r.mcap)
@@ -41,6 +41,8 @@ def test_an_unreachable_table1_goal_ends_at_rest_said_so_with_no_contact(tmp_pat
     assert r.stop.startswith("gave_up"), f"{r.stop}\n{log_tail(r.log)}"
     assert r.outcome == "unreachable", r.summary
     _no_violation(r, log)
+    if mode == "realtime":
+        assert r.summary["deadline_misses"] == 0, r.summary
     # bounded: stuck after 15 s without progress, a 15 s recovery, then the planner gives up
     t_end_s = log["/ground_truth/ee_pose"][-1][1].header.stamp.sec
     assert t_end_s < 120, t_end_s
@@ -52,9 +54,12 @@ def test_an_unreachable_table1_goal_ends_at_rest_said_so_with_no_contact(tmp_pat
     assert e_p > 0.1   # honestly short: the tool-up goal at z = 0.5 m needs the arm through the plate
 
 
-def test_a_reachable_goal_on_the_real_robot_converges_with_no_contact(tmp_path):
-    r, log = _run(tmp_path, "pedestal_5", LAUNCH_DIR / "pedestal.yaml")
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_reachable_goal_on_the_real_robot_converges_with_no_contact(tmp_path, mode):
+    r, log = _run(tmp_path, "pedestal_5", LAUNCH_DIR / "pedestal.yaml", mode)
     assert r.stop.startswith("converged"), f"{r.stop}\n{log_tail(r.log)}"
     e_p, e_theta = final_errors(log, load_scenarios(variant="pedestal")[5].reference_pose_zyx)
     assert e_p < 1e-3 and e_theta < 1e-5, (e_p, e_theta)
     _no_violation(r, log)
+    if mode == "realtime":
+        assert r.summary["deadline_misses"] == 0, r.summary

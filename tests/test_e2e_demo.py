@@ -3,7 +3,7 @@
 The clone is ``git clone`` of this repository when its working tree is clean, else a copy of
 the files a commit of the tree would hold (tracked and untracked, minus what .gitignore
 ignores): either way nothing of this checkout's .venv, runs/ or caches comes along. ``make``
-then creates the clone's own .venv, installs the project into it and runs scenario 1 through
+then creates the clone's own .venv, installs the project into it and runs scenario 4 through
 the whole stack. The README's second command, ``make test``, is what .ci/run runs.
 """
 from __future__ import annotations
@@ -50,10 +50,10 @@ def test_make_demo_on_a_fresh_clone(tmp_path):
     r = subprocess.run(["make", "demo"], cwd=clone, env=_shell_env(), capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, f"make demo exited {r.returncode}\n{r.stdout[-4000:]}\n{r.stderr[-4000:]}"
     out = clone / "runs" / "demo"
-    for name in ("scenario_1.mcap", "scenario_1.log", "ee_path.png", "position_error.png", "orientation_error.png",
+    for name in ("scenario_4.mcap", "scenario_4.log", "ee_path.png", "position_error.png", "orientation_error.png",
                  "solve_time.png", "scenarios.md", "summary.md"):
         assert (out / name).stat().st_size > 0, name
-    row = next(line for line in r.stdout.splitlines() if line.startswith("| scenario_1 "))
+    row = next(line for line in r.stdout.splitlines() if line.startswith("| scenario_4 "))
     assert [c.strip() for c in row.strip("|").split("|")][2] == "yes", row
     assert "| paper (Sec. 4)" in r.stdout
     # the clone ran its own code, from its own venv

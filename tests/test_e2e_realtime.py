@@ -1,5 +1,9 @@
 """A real-time run of scenario 1 through the whole stack: every solve within tau, converged (slow).
 
+With the paper's OCP (``collision_avoidance: false``): scenario 1's tool-up goal cannot be
+reached without the arm passing through the chassis (README, "The robot's body"); the
+collision-aware stack in real time is tested on a reachable goal in tests/test_e2e_collisions.py.
+
 The plant paces physics to the wall clock and the planner answers each state as it comes, so
 here (unlike lockstep) the solver's latency acts on the robot. Deadline misses are the
 planner's own count (solve time above its budget, tau = 0.15 s), as recorded in solver_stats.
@@ -23,7 +27,7 @@ pytestmark = pytest.mark.slow
 
 def test_realtime_run_meets_every_deadline_and_converges(tmp_path):
     (r,) = run_scenarios([RunRequest("realtime", LAUNCH_DIR / "realtime.yaml")], tmp_path, figures=False,
-                         progress=sys.stdout)
+                         progress=sys.stdout, extra_sets=["nodes.planner.params.nmpc.collision_avoidance=false"])
     assert r.timing == "realtime" and r.exit_code == 0, log_tail(r.log)
     assert r.stop.startswith("converged"), log_tail(r.log)
     with open(r.mcap, "rb") as f:
