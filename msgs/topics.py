@@ -84,6 +84,10 @@ _ROWS = [
           "a new reference pose of ee_link in odom for the running planner (it starts from the "
           "scenario's); latched",
           subscribers=("planner", "logger"), latched=True),
+    Topic("goal/active", "geometry_msgs/msg/PoseStamped", "planner", "at start + on change",
+          "the goal the planner pursues (its first, then each accepted `reference`), ee_link in odom; "
+          "latched: a `get` returns the goal in force (its version: the `goal ... goal=<n>` event)",
+          subscribers=("logger", "viewers", "`mmpc goal`"), latched=True),
     Topic("obstacles", "visualization_msgs/msg/MarkerArray", "user / launcher", "on change",
           "a new obstacle set, e.g. from `mmpc obstacles FILE.yaml` (one CUBE, SPHERE or CYLINDER marker "
           "each, ns = name, frame odom; the whole set: it replaces the last, an empty array clears it; "

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pytest
 
-from mmpc.model.pose import rot_z, rot_zyx, vec9
+from mmpc.model.pose import rot_from_quat, rot_z, rot_zyx, vec9
 from mmpc.model.robot import cached_robot
 from mmpc.model.scenarios import load_scenarios
 from mmpc.msgs import codec
@@ -175,13 +175,34 @@ def test_stale_state_yields_no_command_and_diagnostics(start_node, test_session)
     assert old not in stamps
 
 
+def wait_for_goal_event(test_session, version: int):
+    """The planner's ``goal ... goal=<version>`` event (version 0 is announced at start)."""
+    return test_session.wait_for("events", 10.0, lambda rx: rx.msg.data.startswith("goal ")
+                                 and rx.msg.data.endswith(f"goal={version}"))
+
+
+def test_planner_announces_its_goal_latched_on_goal_active(start_node, test_session):
+    start_node("planner", params={"scenario": 3}, timing="lockstep", ready_timeout_s=READY_S)
+    goal3 = goal_of_scenario(3)
+    time.sleep(0.5)  # subscribed after the planner published: the sample comes from the latched `get`
+    first = test_session.wait_for("goal/active", 10.0)
+    p = first.msg.pose.position
+    assert [p.x, p.y, p.z] == pytest.approx(goal3.p_world_ee.tolist(), abs=1e-12)
+    p_new, R_new = np.array([1.0, 0.5, 0.9]), rot_zyx(0.3, 0.2, 0.1)
+    test_session.publish("reference", reference_msg(1, p_new, R_new))
+    assert "goal=1" in wait_for_goal_event(test_session, 1).msg.data
+    rx = test_session.wait_for("goal/active", 10.0, lambda rx: abs(rx.msg.pose.position.x - 1.0) < 1e-12)
+    q = rx.msg.pose.orientation
+    assert np.allclose(rot_from_quat([q.x, q.y, q.z, q.w]), R_new, atol=1e-9)
+
+
 def test_bad_references_are_rejected_and_the_previous_goal_kept(start_node, test_session):
     subscribe_outputs(test_session)
     start_node("planner", params={"scenario": 1}, timing="lockstep", ready_timeout_s=READY_S)
     s = load_scenarios()[1]
     p_a, R_a = np.array([1.0, 0.5, 0.9]), rot_zyx(0.3, 0.2, 0.1)
     test_session.publish("reference", reference_msg(1, p_a, R_a))
-    assert "p=[1, 0.5, 0.9]" in test_session.wait_for_event("goal", 10.0).msg.data
+    assert "p=[1, 0.5, 0.9]" in wait_for_goal_event(test_session, 1).msg.data
     # NaN: the runtime drops it (non_finite) and says so on the inputs status
     nan_ref = reference_msg(2, [math.nan, 0.0, 0.5], np.eye(3))
     test_session.publish("reference", nan_ref)
@@ -220,7 +241,7 @@ def test_new_reference_mid_run_is_used_from_the_next_period(start_node, test_ses
         t = k * TAU_NS
         if k == 3:  # between instants 2 and 3 a user sends a new goal
             test_session.publish("reference", reference_msg(t - TAU_NS // 2, p_new, R_new))
-            test_session.wait_for_event("goal", 10.0)
+            wait_for_goal_event(test_session, 1)
         test_session.publish("clock", clock_msg(t))
         test_session.publish("robot_state", robot_state_msg(t, base, q))
         cmd, stats = answer(test_session, t)

@@ -17,7 +17,7 @@ from mmpc.msgs import codec
 from mmpc.planner.core import PlannerStep, StateSnapshot
 
 __all__ = ["ODOM_FRAME", "BASE_FRAME", "FALLBACK_CODES", "snapshot_from_msg", "reference_fields",
-           "command_msg", "solver_stats_msg", "path_msg"]
+           "goal_msg", "command_msg", "solver_stats_msg", "path_msg"]
 
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
@@ -62,6 +62,11 @@ def reference_fields(msg) -> dict:
     return {"p_world_ee": np.array([pos.x, pos.y, pos.z], float),
             "quat_xyzw": np.array([ori.x, ori.y, ori.z, ori.w], float),
             "frame_id": str(msg.header.frame_id)}
+
+
+def goal_msg(goal, stamp_ns: int):
+    """The goal in force (``goal/active``): a :class:`~mmpc.planner.core.Goal` as PoseStamped in odom."""
+    return reference_msg(stamp_ns, goal.p_world_ee, goal.R_world_ee)
 
 
 def reference_msg(stamp_ns: int, p_world_ee, R_world_ee, frame_id: str = ODOM_FRAME):

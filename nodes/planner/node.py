@@ -9,7 +9,8 @@ Declared in one place (``setup``):
 - publishes, for each control period acted on: ``cmd`` (first: it is on the control path),
   ``solver_stats`` (same header stamp and state stamp), ``predicted_path`` (odom);
   ``events``: ``converged <detail>`` once per goal (the launcher's stop condition),
-  ``goal <pose>`` / ``goal_rejected <reason>`` when a reference arrives; ``stuck``,
+  ``goal <pose> goal=<version>`` at start (version 0, the launch file's goal) and when a
+  reference is accepted, ``goal_rejected <reason>`` when one is refused; ``stuck``,
   ``recovered``, ``gave_up`` from the progress supervision (:mod:`mmpc.planner.progress`;
   ``gave_up`` once a goal, then a zero command every period); ``diagnostics`` statuses
   ``<instance>: goal``, ``: state``, ``: solver``, ``: progress`` (WARN while stuck and
@@ -19,6 +20,8 @@ Declared in one place (``setup``):
 - a command whose state has grown older than ``max_state_age_s`` by the end of its solve (the
   process frozen or starved mid-solve) is dropped, counted (``skipped.stale_after_solve``)
   and reported on the ``state`` status;
+- ``goal/active`` (PoseStamped in odom, latched): the goal being pursued, at start and on
+  each accepted change (a ``get`` on it returns the goal in force);
 - parameters: :class:`mmpc.planner.params.PlannerParams`.
 - obstacles: the NMPC avoids the params' set (the launch file's ``obstacles:``) from the start;
   ``obstacles`` (latched MarkerArray, :mod:`mmpc.msgs.obstacles`) replaces it from the next
@@ -81,6 +84,7 @@ class PlannerNode(Node):
         self.out_cmd = self.publish("cmd")
         self.out_stats = self.publish("solver_stats")
         self.out_path = self.publish("predicted_path")
+        self.out_goal = self.publish("goal/active")
         self.reference_in = self.subscribe("reference", depth=16, on_message=self.on_reference)
         self.state_in = self.subscribe("robot_state", depth=64, on_message=self.on_state)
         self.every(p.tau_s, self.on_tick)
@@ -108,7 +112,7 @@ class PlannerNode(Node):
         verdict = self.core.set_reference(**messages.reference_fields(rx.msg))
         if verdict.accepted:
             self.log(f"{self.name}: new goal {verdict.reason}")
-            self.emit_event("goal", verdict.reason)
+            self._announce_goal()
             self._report_now("goal", diag.OK, f"goal {verdict.reason}")
         else:
             self.log(f"{self.name}: {verdict.reason}")
@@ -273,6 +277,13 @@ class PlannerNode(Node):
 
     def on_start(self) -> None:
         self.out_obstacles.put(obstacle_msgs.markers_msg(self.obstacles, self.now_ns() or 0))
+        self._announce_goal()
+
+    def _announce_goal(self) -> None:
+        """The goal in force on ``goal/active`` (latched) and as a ``goal ... goal=<version>`` event."""
+        g = self.core.goal
+        self.out_goal.put(messages.goal_msg(g, self.now_ns() or 0))
+        self.emit_event("goal", f"{g.describe()} goal={g.version}")
 
     def on_obstacles(self, rx: Received) -> None:
         """A new obstacle set for the next solve, or a refusal that keeps the set in use."""
