@@ -40,9 +40,18 @@ Table (``summary.md`` and ``summary.json``), one row a run:
 - messages lost: the logger's final ``mmpc.loss`` count (sequence gaps per publisher); for a
   recovered file without a final count, the last periodic one, marked as partial.
 
-The reference: the ``reference`` samples (the one in force when each ground-truth sample
-arrived); a log without any falls back to the launch scenario's ``reference_pose_zyx``
-recorded in ``mmpc.run`` (the planner's first goal), with R = Rz(a) Ry(b) Rx(c).
+The reference: the goal the planner pursued, from its latched ``goal/active`` samples (its
+first goal, whatever the launch file gave it, then each ``reference`` it accepted; the one in
+force when each ground-truth sample arrived); a log without any (older logs) falls back to the
+``reference`` samples, then to the launch scenario's ``reference_pose_zyx`` recorded in
+``mmpc.run``, with R = Rz(a) Ry(b) Rx(c).
+
+Several goals in a run: each ``goal/active`` sample starts a goal, judged on its own
+(``RunSummary.goals``, one :class:`GoalSummary` each: converged when the last ground-truth
+sample before the next goal is within both tolerances, settling time from the goal's start,
+final errors at that sample, the planner's outcome from the events between its ``goal`` event
+and the next). The run's own ``converged``, settling time and final errors are those of the
+goal in force at the end; a goal replaced before it converged is ``superseded``.
 
 Times are the messages' header stamps (simulation time), from the first ground-truth sample.
 The file is decoded with its own embedded schemas (``mcap_ros2``), so old logs stay readable.
@@ -66,6 +75,7 @@ from mmpc.planner.progress import HELD_STATUS  # light: not the NMPC
 
 TOPIC_EE = topics.topic("ground_truth/ee_pose").ros_name
 TOPIC_REF = topics.topic("reference").ros_name
+TOPIC_GOAL = topics.topic("goal/active").ros_name
 TOPIC_STATS = topics.topic("solver_stats").ros_name
 TOPIC_JOINTS = topics.topic("joint_states").ros_name
 TOPIC_URDF = topics.topic("robot_description").ros_name
@@ -174,6 +184,7 @@ class RunLog:
     run_metadata: dict[str, str] = field(default_factory=dict)
     reference_source: str = "reference topic"
     events: list[str] = field(default_factory=list)  # the `events` strings, in arrival order
+    goal_index: np.ndarray | None = None  # (N,) which goal (0, 1, ..) was in force at each sample, -1 before any
 
     @property
     def position_error_m(self) -> np.ndarray:
@@ -194,15 +205,19 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
     path = Path(path)
     if not path.is_file():
         raise ReportError(f"{path}: no such file")
-    ee_t, ee_p, ee_R, ref_p, ref_R = [], [], [], [], []
+    ee_t, ee_p, ee_R, ref_p, ref_R, ee_goal = [], [], [], [], [], []
     st_t, st_solve, st_miss, st_fb, st_conv = [], [], [], [], []
     events: list[str] = []
     joints: list = []
     urdf_from_topic = ""
     ref: tuple[np.ndarray, np.ndarray] | None = None
+    goal: tuple[np.ndarray, np.ndarray] | None = None  # the latest goal/active sample
+    n_goals = 0
+    goal_idx: list[int] = []
+    ref_seen = False
     nan_p, nan_R = np.full(3, np.nan), np.full((3, 3), np.nan)
     plant_status: dict[str, str] | None = None  # the last constraints status of the plant
-    wanted = [TOPIC_EE, TOPIC_REF, TOPIC_STATS, TOPIC_JOINTS, TOPIC_URDF, TOPIC_DIAG, TOPIC_EVENTS]
+    wanted = [TOPIC_EE, TOPIC_REF, TOPIC_GOAL, TOPIC_STATS, TOPIC_JOINTS, TOPIC_URDF, TOPIC_DIAG, TOPIC_EVENTS]
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         try:
@@ -214,7 +229,9 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
             raise ReportError(f"{path}: cannot read the MCAP file ({exc}); try `mmpc recover {path}`") from None
     for _, channel, _, msg in messages:  # in log-time (arrival) order
         if channel.topic == TOPIC_REF:
-            ref = _pose(msg)
+            ref, ref_seen = _pose(msg), True
+        elif channel.topic == TOPIC_GOAL:
+            goal, n_goals = _pose(msg), n_goals + 1
         elif channel.topic == TOPIC_EE:
             p, R = _pose(msg)
             ee_t.append(_stamp_s(msg.header))
@@ -222,6 +239,8 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
             ee_R.append(R)
             ref_p.append(ref[0] if ref else nan_p)
             ref_R.append(ref[1] if ref else nan_R)
+            ee_goal.append(goal)
+            goal_idx.append(n_goals - 1)
         elif channel.topic == TOPIC_EVENTS:
             events.append(msg.data)
         elif channel.topic == TOPIC_STATS:
@@ -244,7 +263,14 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
         raise ReportError(f"{path}: no {TOPIC_EE} samples: the report needs the plant's ground truth")
     run_meta = (meta.get(META_RUN) or [{}])[0]
     reference_source = "reference topic"
-    if ref is None:  # no reference sample at all: the launch scenario's (the planner's first goal)
+    goal_index = None
+    if n_goals:  # what the planner pursued, as it said on goal/active
+        reference_source = "goal/active"
+        first = next(g for g in ee_goal if g is not None) if any(g is not None for g in ee_goal) else goal
+        ref_p = [(g or first)[0] for g in ee_goal]  # samples before the first goal/active: the first goal's
+        ref_R = [(g or first)[1] for g in ee_goal]
+        goal_index = np.maximum(np.array(goal_idx, dtype=int), 0)
+    elif not ref_seen:  # no reference sample at all: the launch scenario's (the planner's first goal)
         scenario_ref = _scenario_reference(run_meta)
         if scenario_ref is None:
             raise ReportError(f"{path}: no {TOPIC_REF} samples and no scenario reference_pose_zyx in {META_RUN}")
@@ -272,8 +298,25 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
         planner_converged=np.array(st_conv, dtype=bool),
         violations=violations,
         lost=int(loss["lost"]) if loss else None, lost_partial=bool(loss) and not final,
-        run_metadata=run_meta, reference_source=reference_source, events=events,
+        run_metadata=run_meta, reference_source=reference_source, events=events, goal_index=goal_index,
     )
+
+
+def events_per_goal(events: list[str], n_goals: int) -> list[list[str]]:
+    """The events of each of ``n_goals`` goals: split at the planner's ``goal`` events (the first
+    goal's also gets what came before; a log whose first goal was not announced, the prefix)."""
+    chunks: list[list[str]] = [[]]
+    for text in events:
+        if text.partition(" ")[0] == "goal":
+            chunks.append([])
+        chunks[-1].append(text)
+    prefix, announced = chunks[0], chunks[1:]
+    if len(announced) == n_goals and announced:
+        announced[0] = prefix + announced[0]
+        return announced
+    out = [prefix] + announced  # the first goal not announced (older logs)
+    out = out[-n_goals:] if len(out) >= n_goals else [[]] * (n_goals - len(out)) + out
+    return out
 
 
 def planner_outcome(events: list[str]) -> tuple[str | None, str]:
@@ -323,6 +366,31 @@ def count_violations(joint_states: list, limits: dict[str, JointLimits], tol: fl
 
 # --------------------------------------------------------------------------- summary
 @dataclass(frozen=True)
+class GoalSummary:
+    """One goal of a run, judged on the ground-truth samples while it was in force."""
+
+    index: int                      # 0, 1, .. in the order the planner took them
+    start_s: float                  # when it came into force (run time of its first sample; 0 for the first)
+    p_world_m: list[float]          # the goal, odom
+    zyx_rad: list[float]            # Table 1's angles of its orientation
+    duration_s: float               # how long it was in force (to its last sample)
+    converged: bool                 # its last sample within both tolerances
+    settling_time_s: float | None   # from start_s
+    final_position_error_m: float
+    final_orientation_error: float
+    superseded: bool                # another goal followed
+    planner_outcome: str | None = None
+    planner_outcome_detail: str = ""
+
+    @property
+    def outcome(self) -> str:
+        """yes, or what the planner said (unreachable, stuck), superseded, else no."""
+        if self.converged:
+            return "yes"
+        return self.planner_outcome or ("superseded" if self.superseded else "no")
+
+
+@dataclass(frozen=True)
 class RunSummary:
     name: str
     file: str
@@ -348,6 +416,7 @@ class RunSummary:
     reference_source: str
     planner_outcome: str | None = None   # "unreachable" | "stuck" | None (planner_outcome())
     planner_outcome_detail: str = ""     # the text of that event
+    goals: list[dict] = field(default_factory=list)  # one GoalSummary (as a dict) a goal pursued
 
 
 def settling_time(t_s: np.ndarray, within: np.ndarray) -> float | None:
@@ -358,18 +427,41 @@ def settling_time(t_s: np.ndarray, within: np.ndarray) -> float | None:
     return float(t_s[0] if not len(outside) else t_s[outside[-1] + 1])
 
 
-def summarize(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL) -> RunSummary:
+def summarize_goals(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL) -> list[GoalSummary]:
+    """Each goal of the run on its own samples (one goal: the whole run)."""
+    from mmpc.model.pose import zyx_from_rot
+
     e_p, e_th = run.position_error_m, run.orientation_error
-    have_ref = np.isfinite(e_p) & np.isfinite(e_th)
-    within = have_ref & (e_p <= pos_tol_m) & (e_th <= ori_tol)
-    t_settle = settling_time(run.t_s, within)
+    within = np.isfinite(e_p) & np.isfinite(e_th) & (e_p <= pos_tol_m) & (e_th <= ori_tol)
+    idx = run.goal_index if run.goal_index is not None else np.zeros(len(run.t_s), dtype=int)
+    present = sorted(set(int(i) for i in idx))
+    per_events = events_per_goal(run.events, (max(present) + 1) if present else 1)
+    out = []
+    for k in present:
+        sel = np.flatnonzero(idx == k)
+        start = 0.0 if k == present[0] else float(run.t_s[sel[0]])
+        t_settle = settling_time(run.t_s[sel], within[sel])
+        outcome, detail = planner_outcome(per_events[k]) if k < len(per_events) else (None, "")
+        last = sel[-1]
+        out.append(GoalSummary(
+            index=k, start_s=start, p_world_m=[float(v) for v in run.p_ref[last]],
+            zyx_rad=[float(v) for v in zyx_from_rot(run.R_ref[last])] if np.isfinite(run.R_ref[last]).all() else [],
+            duration_s=float(run.t_s[last] - start), converged=t_settle is not None,
+            settling_time_s=None if t_settle is None else max(t_settle - start, 0.0),
+            final_position_error_m=float(e_p[last]), final_orientation_error=float(e_th[last]),
+            superseded=k != present[-1], planner_outcome=outcome, planner_outcome_detail=detail))
+    return out
+
+
+def summarize(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL) -> RunSummary:
+    goals = summarize_goals(run, pos_tol_m, ori_tol)
+    last = goals[-1]  # the run's figures: the goal in force at the end
     solve = run.solve_time_s
     v = run.violations
-    outcome, outcome_detail = planner_outcome(run.events)
     return RunSummary(
         name=run.name, file=str(run.path), duration_s=float(run.t_s[-1]),
-        converged=t_settle is not None, settling_time_s=t_settle,
-        final_position_error_m=float(e_p[-1]), final_orientation_error=float(e_th[-1]),
+        converged=last.converged, settling_time_s=last.settling_time_s,
+        final_position_error_m=last.final_position_error_m, final_orientation_error=last.final_orientation_error,
         planner_converged=bool(run.planner_converged[-1]) if len(run.planner_converged) else None,
         solves=int(len(solve)),
         solve_time_mean_s=float(solve.mean()) if len(solve) else None,
@@ -382,7 +474,8 @@ def summarize(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TO
         contact_episodes=v.contact_episodes if v else None,
         contacts_worst_mm=dict(v.contacts_worst_mm) if v else None,
         messages_lost=run.lost, messages_lost_partial=run.lost_partial, reference_source=run.reference_source,
-        planner_outcome=outcome, planner_outcome_detail=outcome_detail,
+        planner_outcome=last.planner_outcome, planner_outcome_detail=last.planner_outcome_detail,
+        goals=[{**asdict(g), "outcome": g.outcome} for g in goals],
     )
 
 
@@ -407,7 +500,14 @@ def markdown_table(rows: list[RunSummary], pos_tol_m: float, ori_tol: float) -> 
                  _fmt(r.solve_time_std_s, ".1f", 1e3), _fmt(r.deadline_misses), _fmt(r.fallbacks),
                  violations_cell(r.constraint_violations, r.violations_source, r.contact_episodes), lost]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", f"Converged: within |e_p| <= {pos_tol_m} m and E^theta <= {ori_tol} at the end; settling: "
+        if len(r.goals) > 1:  # then one row a goal, each judged on its own samples
+            for g in r.goals:
+                gcells = [f"{r.name} goal {g['index']} (from {g['start_s']:.1f} s)", _fmt(g["converged"]),
+                          _fmt(g["settling_time_s"], ".2f"), _fmt(g["final_position_error_m"], ".2e"),
+                          _fmt(g["final_orientation_error"], ".2e"), g["outcome"]] + [""] * (len(head) - 6)
+                lines.append("| " + " | ".join(gcells) + " |")
+    lines += ["", "A run with several goals: its row is the goal in force at the end (settling from that goal's "
+              "start), one row a goal beneath it. ", f"Converged: within |e_p| <= {pos_tol_m} m and E^theta <= {ori_tol} at the end; settling: "
               "the first time after which every sample stays within both. Violations: the plant's count of "
               "entries into violation of a constraint, contacts included and shown apart (from its diagnostics; "
               f"marked * when taken instead from joint_states beyond a URDF limit by more than {LIMIT_TOL}: "
@@ -522,6 +622,8 @@ def _json_safe(x):
         return None
     if isinstance(x, dict):
         return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_json_safe(v) for v in x]
     return x
 
 

@@ -185,7 +185,11 @@ class ScenarioRun:
 
     @property
     def converged(self) -> bool:
-        return bool(self.summary and self.summary["converged"])
+        """Every goal the planner pursued converged (a superseded goal did not)."""
+        if not self.summary:
+            return False
+        goals = self.summary.get("goals") or []
+        return bool(self.summary["converged"]) and all(g["converged"] for g in goals)
 
     @property
     def outcome(self) -> str:
@@ -366,9 +370,25 @@ def _row(r: ScenarioRun) -> list[str]:
             r.stop, _num(r.wall_s, ".0f")]
 
 
+def _goal_rows(r: ScenarioRun) -> list[list[str]]:
+    """A run with several goals: one row a goal (its own convergence, settling from its start,
+    final errors); the run's columns (solve times, misses, violations, end, wall) on the last."""
+    run_row = _row(r)
+    goals = (r.summary or {}).get("goals") or []
+    if len(goals) <= 1:
+        return [run_row]
+    rows = []
+    for g in goals:
+        rows.append([f"{r.name} goal {g['index']}", r.timing, g["outcome"], _num(g["settling_time_s"], ".1f"),
+                     _mm(g["final_position_error_m"]), _num(g["final_orientation_error"], ".1e")] + [""] * 7)
+    rows[-1][6:] = run_row[6:]
+    return rows
+
+
 def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL) -> str:
-    """The Markdown table of the runs, the paper's row beneath, and what the columns mean."""
-    rows = [_row(r) for r in results]
+    """The Markdown table of the runs (one row a goal when a run had several), the paper's row
+    beneath, and what the columns mean."""
+    rows = [row for r in results for row in _goal_rows(r)]
     p = PAPER
     rows.append(["paper (Sec. 4)", "", p.converged, "", "< 1", "< 1e-5", f"{p.solve_time_mean_ms:g}",
                  f"{p.solve_time_max_ms:g}", f"{p.solve_time_std_ms:g}", "", "", "", ""])
@@ -385,7 +405,14 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
     lost = [f"{r.name}: {r.summary['messages_lost']}" for r in done if r.summary.get("messages_lost")]
     if lost:
         lines.append("Messages lost (logger sequence gaps): " + ", ".join(lost) + ".")
+    if any(len((r.summary or {}).get("goals") or []) > 1 for r in results):
+        lines.append("A run with several goals has one row a goal, each judged on the ground truth while it was in "
+                     "force (settling from when it was given; `superseded`: replaced before it converged); "
+                     "the run's columns are on its last row.")
     for r in results:
+        for g in ((r.summary or {}).get("goals") or [])[:-1]:
+            if g["outcome"] in ("stuck", "unreachable"):
+                lines.append(f"{r.name} goal {g['index']}: {g['outcome']}: {g['planner_outcome_detail']}")
         if r.outcome in ("stuck", "unreachable"):
             lines.append(f"{r.name}: {r.outcome}: {r.summary['planner_outcome_detail']}")
         if r.error:
