@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "node": ("mmpc.runtime.node_cli", "run one node (plant, estimator, planner, logger, ...) as this process"),
     "router": ("mmpc.runtime.router", "a zenoh router (router-mode session) serving until Ctrl-C"),
     "launch": ("mmpc.runtime.launch", "start the router and the nodes of a launch file"),
+    "goal": ("mmpc.tools.goal", "send a goal pose to a running robot; follow it to convergence (exit 0) or refusal (1)"),
     "obstacles": ("mmpc.tools.obstacles", "replace the obstacle set of a running graph from a YAML file"),
     "bench": ("mmpc.tools.bench", "benchmarks: the OCP (default), --transport, ..."),
     "recover": ("mmpc.logger.recover", "rewrite a cut MCAP log (after a crash) into a valid file"),
