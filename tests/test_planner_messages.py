@@ -72,3 +72,14 @@ def test_inputs_from_robot_state_and_pose_stamped():
     assert f["frame_id"] == "world"
     np.testing.assert_allclose(f["quat_xyzw"], quat_from_rot(R))
     np.testing.assert_allclose(f["p_world_ee"], [0.5, 0.0, 1.0])
+
+
+def test_status_text_begins_with_the_status_it_goes_with():
+    from mmpc.nmpc.backends import Status
+    from mmpc.planner.messages import status_text
+    from mmpc.planner.progress import HELD_STATUS
+
+    assert status_text(Status.SOLVED, "iteration budget (4 iterations)") == "solved: iteration budget (4 iterations)"
+    assert status_text(Status.TIME_BUDGET, "time budget") == "time_budget: time budget"
+    assert status_text(HELD_STATUS, "not solved").startswith("held: ")
+    assert status_text(42, "") == "status 42"

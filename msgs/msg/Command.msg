@@ -19,7 +19,8 @@ builtin_interfaces/Time state_stamp
 # Base twist in base_link, eq. (1): [u1 forward m/s, u2 left m/s, u3 yaw rate rad/s].
 float64[3] base_twist
 
-# WAM joint speeds qdot_1..qdot_7, rad/s, in joint order wam_joint1..wam_joint7.
+# WAM joint speeds qdot_1..qdot_7, rad/s, in joint order wam_j1..wam_j7 (the URDF's names; joint_states lists
+# them in this order, then the four wheels).
 float64[7] joint_velocities
 
 # One of FALLBACK_* above.

@@ -12,7 +12,8 @@ float64[3] base_pose
 # Covariance of base_pose, row-major 3x3, units m^2, m rad, rad^2.
 float64[9] base_covariance
 
-# WAM joint angles q_1..q_7, rad, in joint order wam_joint1..wam_joint7.
+# WAM joint angles q_1..q_7, rad, in joint order wam_j1..wam_j7 (the URDF's names; joint_states lists
+# them in this order, then the four wheels).
 float64[7] q
 
 # WAM joint speeds qdot_1..qdot_7, rad/s (measured), same order.

@@ -10,9 +10,15 @@ builtin_interfaces/Time state_stamp
 # Solver backend name, e.g. "ipopt", "fatrop", "rti".
 string backend
 
-# Backend return status: 0 = success; other values are backend-specific (status_text says
-# what they mean, e.g. IPOPT's "Maximum_Iterations_Exceeded").
+# Solve status (mmpc.nmpc.backends.Status): 0 SOLVED = a usable solution, the command is the
+# solver's (IPOPT: converged; real-time iteration: every QP solved, the iterations stopped by
+# the step tolerance, the iteration limit or the iteration budget); 1 NOT_CONVERGED,
+# 2 TIME_BUDGET, 3 SOLVER_FAILED, 4 NON_FINITE, 5 OUTSIDE_U, 6 BAD_INPUT, 7 EXCEPTION,
+# 8 SINGULAR_STEP: no usable solution, the command came from a fallback (field fallback);
+# -1: no solve (the planner gave up on the goal and holds the robot at rest).
 int32 status
+# The status's name in lower case, then the backend's words: "solved: iteration budget (4
+# iterations)", "time_budget: ...", "held: ...".
 string status_text
 
 # Iterations of the solve (IPOPT/fatrop iterations; SQP steps for a real-time iteration).

@@ -14,7 +14,9 @@ import numpy as np
 
 from mmpc.model.pose import quat_from_rot
 from mmpc.msgs import codec
+from mmpc.nmpc.backends import Status
 from mmpc.planner.core import PlannerStep, StateSnapshot
+from mmpc.planner.progress import HELD_STATUS
 
 __all__ = ["ODOM_FRAME", "BASE_FRAME", "FALLBACK_CODES", "snapshot_from_msg", "reference_fields",
            "goal_msg", "command_msg", "solver_stats_msg", "path_msg"]
@@ -82,10 +84,24 @@ def command_msg(step: PlannerStep, stamp_ns: int):
                     fallback=FALLBACK_CODES[step.fallback])
 
 
+def status_text(status: int, text: str) -> str:
+    """``SolverStats.status_text``: the status's name first, then the backend's words, so that the
+    two fields say the same thing (``solved: iteration budget (4 iterations)``: a usable solution,
+    the real-time iteration stopped by its time budget; ``time_budget: ...``: no usable solution)."""
+    if int(status) == HELD_STATUS:
+        name = "held"
+    else:
+        try:
+            name = Status(int(status)).name.lower()
+        except ValueError:
+            name = f"status {int(status)}"
+    return f"{name}: {text}" if text and not text.startswith(name) else (text or name)
+
+
 def solver_stats_msg(step: PlannerStep, stamp_ns: int):
     """SolverStats of the same solve, with the command's header stamp and state stamp."""
     return _SolverStats(header=_header(stamp_ns, ""), state_stamp=_time(step.state_stamp_ns),
-                        backend=step.backend, status=int(step.status), status_text=step.status_text,
+                        backend=step.backend, status=int(step.status), status_text=status_text(step.status, step.status_text),
                         iterations=int(step.iterations), solve_time_s=float(step.solve_time_s),
                         cost=float(step.cost) if math.isfinite(step.cost) else NO_COST, position_error_m=float(step.position_error_m),
                         orientation_error=float(step.orientation_error), fallback=FALLBACK_CODES[step.fallback],
