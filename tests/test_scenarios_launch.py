@@ -25,6 +25,7 @@ EXERCISED_BY = {
     "common.yaml": "test_e2e_scenarios:test_scenario_converges",  # included by every scenario file
     **{f"obstacles_{k}.yaml": "test_obstacles_e2e:test_obstacle_scenario_avoids_its_obstacles"
        for k in ("table", "pillar", "shelf")},
+    "two_robots.yaml": "test_e2e_two_robots:test_both_robots_converge_each_judged_on_its_own_ground_truth",
 }
 
 

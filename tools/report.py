@@ -197,8 +197,22 @@ class RunLog:
                          for R, Rr in zip(self.R_world_ee, self.R_ref)])
 
 
-def load_run(path: str | Path, name: str | None = None) -> RunLog:
-    """Read what the report needs from one MCAP file."""
+def robots_in(path: str | Path) -> list[str]:
+    """The robots a file holds apart (a logger's ``robots``: topics ``/<robot>/<name>``); [] for one."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        try:
+            for m in make_reader(f).iter_metadata():
+                if m.name == META_RUN and m.metadata.get("robots"):
+                    return [r for r in m.metadata["robots"].split(",") if r]
+        except Exception:  # noqa: BLE001 - load_run says what is wrong with the file
+            return []
+    return []
+
+
+def load_run(path: str | Path, name: str | None = None, robot: str | None = None) -> RunLog:
+    """Read what the report needs from one MCAP file (``robot``: that robot's topics of a file of several)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -217,7 +231,10 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
     ref_seen = False
     nan_p, nan_R = np.full(3, np.nan), np.full((3, 3), np.nan)
     plant_status: dict[str, str] | None = None  # the last constraints status of the plant
-    wanted = [TOPIC_EE, TOPIC_REF, TOPIC_GOAL, TOPIC_STATS, TOPIC_JOINTS, TOPIC_URDF, TOPIC_DIAG, TOPIC_EVENTS]
+    ns = f"/{robot}" if robot else ""
+    T_EE, T_REF, T_GOAL, T_STATS, T_JOINTS, T_URDF, T_DIAG, T_EVENTS = (
+        ns + t for t in (TOPIC_EE, TOPIC_REF, TOPIC_GOAL, TOPIC_STATS, TOPIC_JOINTS, TOPIC_URDF, TOPIC_DIAG, TOPIC_EVENTS))
+    wanted = [T_EE, T_REF, T_GOAL, T_STATS, T_JOINTS, T_URDF, T_DIAG, T_EVENTS]
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         try:
@@ -228,11 +245,11 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
         except Exception as exc:  # noqa: BLE001 - a cut or foreign file
             raise ReportError(f"{path}: cannot read the MCAP file ({exc}); try `mmpc recover {path}`") from None
     for _, channel, _, msg in messages:  # in log-time (arrival) order
-        if channel.topic == TOPIC_REF:
+        if channel.topic == T_REF:
             ref, ref_seen = _pose(msg), True
-        elif channel.topic == TOPIC_GOAL:
+        elif channel.topic == T_GOAL:
             goal, n_goals = _pose(msg), n_goals + 1
-        elif channel.topic == TOPIC_EE:
+        elif channel.topic == T_EE:
             p, R = _pose(msg)
             ee_t.append(_stamp_s(msg.header))
             ee_p.append(p)
@@ -241,9 +258,9 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
             ref_R.append(ref[1] if ref else nan_R)
             ee_goal.append(goal)
             goal_idx.append(n_goals - 1)
-        elif channel.topic == TOPIC_EVENTS:
+        elif channel.topic == T_EVENTS:
             events.append(msg.data)
-        elif channel.topic == TOPIC_STATS:
+        elif channel.topic == T_STATS:
             if msg.status == HELD_STATUS:  # no solve: held at rest after giving up
                 continue
             st_t.append(_stamp_s(msg.header))
@@ -251,16 +268,16 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
             st_miss.append(msg.deadline_misses)
             st_fb.append(msg.fallback)
             st_conv.append(msg.converged)
-        elif channel.topic == TOPIC_JOINTS:
+        elif channel.topic == T_JOINTS:
             joints.append(msg)
-        elif channel.topic == TOPIC_URDF and not urdf_from_topic:
+        elif channel.topic == T_URDF and not urdf_from_topic:
             urdf_from_topic = msg.data
-        elif channel.topic == TOPIC_DIAG:
+        elif channel.topic == T_DIAG:
             for st in msg.status:
                 if st.name.endswith(PLANT_CONSTRAINTS_STATUS) and any(kv.key.startswith("violation.") for kv in st.values):
                     plant_status = {kv.key: kv.value for kv in st.values}
     if not ee_t:
-        raise ReportError(f"{path}: no {TOPIC_EE} samples: the report needs the plant's ground truth")
+        raise ReportError(f"{path}: no {T_EE} samples: the report needs the plant's ground truth")
     run_meta = (meta.get(META_RUN) or [{}])[0]
     reference_source = "reference topic"
     goal_index = None
@@ -290,7 +307,7 @@ def load_run(path: str | Path, name: str | None = None) -> RunLog:
     else:
         violations = None
     return RunLog(
-        name=name or run_meta.get("scenario") or path.stem, path=path,
+        name=name or ((f"{path.stem} {robot}" if robot else None) or run_meta.get("scenario") or path.stem), path=path,
         t_s=np.array(ee_t) - t0, p_world_ee=np.array(ee_p), R_world_ee=np.array(ee_R),
         p_ref=np.array(ref_p), R_ref=np.array(ref_R),
         t_stats_s=np.array(st_t) - t0, solve_time_s=np.array(st_solve, dtype=float),
@@ -633,7 +650,7 @@ def write_report(paths: list[Path], out: Path, pos_tol_m: float = POS_TOL_M, ori
 
     matplotlib.use("Agg")
     out.mkdir(parents=True, exist_ok=True)
-    runs = [load_run(p) for p in paths]
+    runs = [load_run(p, robot=r) for p in paths for r in (robots_in(p) or [None])]  # several robots: one run each
     rows = [summarize(r, pos_tol_m, ori_tol) for r in runs]
     written = [
         plot_paths(runs, out),

@@ -104,8 +104,15 @@ class LoggerNode(Node):
         run = RunInfo(robot=self.robot, seed=self.ctx.seed, launch_config_path=p.launch_config,
                       launch_config_text=launch_text, urdf_path=p.urdf, urdf_text=urdf_text,
                       git_describe=git_describe(), extra=extra)
+        robots = list(p.robots or [self.robot])
+        for r in robots:
+            topics.check_robot_name(r)
+        if len(robots) > 1 and self.layout.is_ros2:
+            raise ConfigError("logger param 'robots': several robots are recorded on the mmpc wire only (got wire ros2)")
+        if len(robots) > 1:
+            run.extra["robots"] = ",".join(robots)
         self.recorder = McapRecorder(self.path, run, chunk_size=p.chunk_size_bytes, chunk_max_age_s=p.chunk_max_age_s,
-                                     loss_period_s=p.loss_period_s, fsync=p.fsync)
+                                     loss_period_s=p.loss_period_s, fsync=p.fsync, namespaced=len(robots) > 1)
         self._urdf_recorded = bool(urdf_text)
         self._urdf_key = self.layout.key(topics.topic(_URDF_KEY_NAME))
         self._last_lost = 0
@@ -113,8 +120,13 @@ class LoggerNode(Node):
         self.skipped_non_put = 0
         prefix = self.layout.prefix()
         self._sub = self.session.declare_subscriber(prefix, zenoh.handlers.FifoChannel(p.depth))
+        self._more_subs = [self.session.declare_subscriber(topics.robot_prefix(r), zenoh.handlers.FifoChannel(p.depth))
+                           for r in robots if r != self.robot]  # the other robots of the file
+        self._more_latched = [self.session.get(topics.robot_prefix(r), zenoh.handlers.FifoChannel(256), timeout=5.0)
+                              for r in robots if r != self.robot]
         self._latched = None
-        self._latched_keys = {self.layout.key(t) for t in topics.TOPICS.values() if t.latched}
+        self._latched_keys = {topics.key(t.name, r) for t in topics.TOPICS.values() if t.latched for r in robots} | \
+            {self.layout.key(t) for t in topics.TOPICS.values() if t.latched}
         self._history: list = []  # ros2 wire: one AdvancedSubscriber a latched topic
         if self.layout.is_ros2:
             for t in topics.TOPICS.values():
@@ -141,19 +153,35 @@ class LoggerNode(Node):
         return super().spin_once() or n > 0
 
     def _drain(self, max_n: int | None, until_s: float = float("inf")) -> int:
+        """Up to ``max_n`` samples; with several robots, turn by turn (64 each), so that no robot's
+        traffic waits behind another's."""
         n = 0
-        while (max_n is None or n < max_n) and (n % 256 or time.monotonic() < until_s):
-            sample = self._sub.try_recv()
-            if sample is None:
-                break
-            self._record(sample, latched=False)
-            n += 1
+        subs = [self._sub, *self._more_subs]
+        while subs and (max_n is None or n < max_n) and time.monotonic() < until_s:
+            for sub in list(subs):
+                turn = 64 if self._more_subs else 256
+                for _ in range(turn if max_n is None else max(min(turn, max_n - n), 0)):
+                    sample = sub.try_recv()
+                    if sample is None:
+                        subs.remove(sub)
+                        break
+                    self._record(sample, latched=False)
+                    n += 1
         return n
 
     def _drain_latched(self) -> None:
         for sub in self._history:  # history and live samples of a latched topic (duplicates skipped)
             while (sample := sub.try_recv()) is not None:
                 self._record(sample, latched=True)
+        for i, replies in enumerate(self._more_latched):  # the other robots' latched samples
+            if replies is None:
+                continue
+            try:
+                while (reply := replies.try_recv()) is not None:
+                    if reply.ok is not None:
+                        self._record(reply.ok, latched=True)
+            except Exception:  # the query is over
+                self._more_latched[i] = None
         if self._latched is None:
             return
         while True:

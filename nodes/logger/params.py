@@ -20,3 +20,4 @@ class LoggerParams:
     fsync: bool = True  # fdatasync each closed chunk (survives power loss, not only a kill)
     loss_period_s: float = LOSS_METADATA_PERIOD_S  # how often the loss counts go into the file, s
     batch: int = 2000  # samples written per loop pass at most (then timers and diagnostics run)
+    robots: list[str] | None = None  # several robots in one file: their names (topics /<robot>/<name>); None: its own

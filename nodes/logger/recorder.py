@@ -188,8 +188,9 @@ class McapRecorder:
     def __init__(self, path: str | os.PathLike, run: RunInfo | None = None, *,
                  chunk_size: int = CHUNK_SIZE_BYTES, chunk_max_age_s: float = CHUNK_MAX_AGE_S,
                  loss_period_s: float = LOSS_METADATA_PERIOD_S, fsync: bool = True,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, namespaced: bool = False) -> None:
         self.path = Path(path)
+        self.namespaced = namespaced  # topics /<robot>/<name> (several robots in one file), else /<name>
         self.run = run or RunInfo()
         self._chunk_max_age_s, self._loss_period_s, self._clock = chunk_max_age_s, loss_period_s, clock
         try:
@@ -230,7 +231,8 @@ class McapRecorder:
         mode = smp.ATT_RMW if att is not None else (smp.ATT_NONE if attachment is None else smp.ATT_FOREIGN)
         kind = self._kinds.get((key, encoding))
         if kind is None:  # parsed once per (key, encoding)
-            kind = self._kinds[(key, encoding)] = (smp.ros_topic(key), smp.type_of(key, encoding))
+            kind = self._kinds[(key, encoding)] = (smp.ros_topic(key, namespaced=self.namespaced),
+                                                   smp.type_of(key, encoding))
         topic, sample_type = kind
         if att is not None:  # loss is counted on what arrived, written or not (a stray is no gap)
             stream = self._streams.get((key, att.gid))

@@ -65,16 +65,18 @@ _LOW_MASK = (1 << SEQUENCE_LOW_BITS) - 1
 _LEGACY_LOW_BITS = 32
 
 
-def ros_topic(key: str) -> str:
+def ros_topic(key: str, namespaced: bool = False) -> str:
     """ROS 2 topic of a zenoh key: ``mmpc/<robot>/<name>`` and the ROS 2 wire's
-    ``<domain>/<robot>/<name>/<type>/<hash>`` -> ``/<name>`` (other keys: ``/<key>``)."""
+    ``<domain>/<robot>/<name>/<type>/<hash>`` -> ``/<name>``, or ``/<robot>/<name>`` when
+    ``namespaced`` (a file of several robots; the robot is the ROS 2 namespace); other keys: ``/<key>``."""
     parsed = ros2.parse_key(key)
     if parsed is not None:
         return "/" + parsed.name
     try:
-        return "/" + topics.split_key(key)[1]
+        robot, name = topics.split_key(key)
     except ValueError:
         return "/" + key.strip("/")
+    return f"/{robot}/{name}" if namespaced else "/" + name
 
 
 def type_of(key: str, encoding: str) -> str | None:

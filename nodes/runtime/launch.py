@@ -172,14 +172,16 @@ class Launcher:
         from mmpc.runtime.wire import Inbox
 
         spec = self.plan.spec
-        layout = Layout(spec.wire, spec.robot, spec.ros_domain_id)
-        events = Inbox(self.session, "events", spec.robot, depth=256, layout=layout) \
-            if (self.session and self.plan.stop_events) else None
-        tokens = None
+        robots = self.plan.robots  # one for most graphs; several robots: each its own keys
+        events = {r: Inbox(self.session, "events", r, depth=256, layout=Layout(spec.wire, r, spec.ros_domain_id))
+                  for r in robots} if (self.session and self.plan.stop_events) else {}
+        stopped: dict[str, str] = {}  # robot -> the stop event it published (several robots: every one must)
+        tokens = []
         alive: set[str] = set()
         if self.session is not None:
-            token_expr = topics.node_token_key("*", spec.robot)
-            tokens = self.session.liveliness().declare_subscriber(token_expr, zenoh.handlers.FifoChannel(256), history=True)
+            tokens = [self.session.liveliness().declare_subscriber(topics.node_token_key("*", r),
+                                                                   zenoh.handlers.FifoChannel(256), history=True)
+                      for r in robots]
         pending = start_order(self.plan)
         for n in pending:
             self.sup.add(ChildSpec(n.name, self._node_argv(n, endpoint), env=dict(n.entry.env), required=n.entry.required,
@@ -189,14 +191,15 @@ class Launcher:
         t_start = time.monotonic()
         while self.stop_reason is None:
             # liveliness: who is up
-            while tokens is not None and (sample := tokens.try_recv()) is not None:
-                name = str(sample.key_expr).rsplit("/", 1)[-1]
-                if sample.kind == zenoh.SampleKind.PUT and name not in alive:
-                    alive.add(name)
-                    if name in self.sup.children:
-                        self.log(f"{name} is up")
-                elif sample.kind == zenoh.SampleKind.DELETE:
-                    alive.discard(name)
+            for sub in tokens:
+                while (sample := sub.try_recv()) is not None:
+                    name = str(sample.key_expr).rsplit("/", 1)[-1]
+                    if sample.kind == zenoh.SampleKind.PUT and name not in alive:
+                        alive.add(name)
+                        if name in self.sup.children:
+                            self.log(f"{name} is up")
+                    elif sample.kind == zenoh.SampleKind.DELETE:
+                        alive.discard(name)
             # start what can start
             for n in list(pending):
                 if all(a in alive for a in n.entry.after):
@@ -225,12 +228,17 @@ class Launcher:
                 self.stop_reason = "every node ended"
                 return
             # stop conditions
-            if events is not None:
-                while (rx := events.try_recv()) is not None:
+            for robot, inbox in events.items():
+                while robot not in stopped and (rx := inbox.try_recv()) is not None:
                     word, _, detail = rx.msg.data.partition(" ")
                     if word in self.plan.stop_events:
-                        self.stop_reason = f"event '{word}'" + (f" ({detail})" if detail else "")
-                        return
+                        stopped[robot] = f"event '{word}'" + (f" ({detail})" if detail else "")
+                        if len(robots) > 1:
+                            self.log(f"{robot}: {stopped[robot]}")
+            if events and len(stopped) == len(events):  # several robots: once each has said its word
+                self.stop_reason = stopped[robots[0]] if len(robots) == 1 else \
+                    "every robot: " + "; ".join(f"{r} {stopped[r]}" for r in robots)
+                return
             if spec.duration_s is not None and time.monotonic() - t_start >= spec.duration_s:
                 self.stop_reason = f"duration {spec.duration_s:g} s reached"
                 return
@@ -241,12 +249,12 @@ class Launcher:
         params = dict(n.params)
         if n.kind == "logger" and not params.get("launch_config"):
             params["launch_config"] = str(self.plan.path.resolve())   # the run's graph goes into its log
-        argv = node_command(n.kind, "--name", n.name, "--robot", spec.robot, "--timing", spec.timing,
+        argv = node_command(n.kind, "--name", n.name, "--robot", n.robot, "--timing", spec.timing,
                             "--seed", str(spec.seed), "--connect", endpoint, "--params-json", json.dumps(params))
         if spec.wire != "mmpc":
             argv += ["--wire", spec.wire, "--ros-domain-id", str(spec.ros_domain_id)]
-        if self.plan.scenario is not None:
-            argv += ["--scenario-json", json.dumps(self.plan.scenario)]
+        if n.scenario is not None:
+            argv += ["--scenario-json", json.dumps(n.scenario)]
         return argv + self._zenoh_args(n.entry.identity or n.kind) + list(n.entry.args)
 
     def _zenoh_args(self, identity: str) -> list[str]:

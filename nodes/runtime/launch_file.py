@@ -82,6 +82,8 @@ class NodeEntry:
     args: list[str] = field(default_factory=list)  # extra `mmpc node` arguments (e.g. [--poll-s, "0.001"])
     env: dict[str, str] = field(default_factory=dict)  # extra environment variables
     identity: str | None = None  # with `security`: the certificate it presents (mmpc certs); default: its type
+    robot: str | None = None  # its keys mmpc/<robot>/...; default: the file's `robot` (several robots, one graph)
+    scenario: int | dict[str, Any] | None = None  # its scenario (as the file's `scenario`); default: the file's
 
 
 @dataclass
@@ -131,6 +133,8 @@ class PlannedNode:
     kind: str
     params: dict[str, Any]  # resolved (defaults applied), JSON-ready
     entry: NodeEntry
+    robot: str = "mm0"  # the node's robot (its entry's, else the file's)
+    scenario: dict[str, Any] | None = None  # the node's resolved scenario (its entry's, else the file's)
 
 
 @dataclass
@@ -141,6 +145,15 @@ class LaunchPlan:
     scenario: dict[str, Any] | None
     files: list[Path]  # the top file and every included file, in merge order
     obstacles: tuple[Obstacle, ...] = ()  # the launch file's obstacles, validated (in every such node's params)
+
+    @property
+    def robots(self) -> list[str]:
+        """The robots of the graph's nodes, the file's first (one for most files)."""
+        out = [self.spec.robot]
+        for n in self.nodes:
+            if n.robot not in out:
+                out.append(n.robot)
+        return out
 
     @property
     def stop_events(self) -> list[str]:
@@ -212,9 +225,16 @@ def load_launch_file(path: str | Path, overrides: dict | None = None) -> LaunchP
         check(entry.max_restarts >= 0, f"nodes.{name}.max_restarts", "an integer >= 0")
         check(entry.restart_backoff_s >= 0, f"nodes.{name}.restart_backoff_s", "a time >= 0 s")
         params = _node_params(name, kind, entry, layers, path.resolve(), obstacles)
-        planned.append(PlannedNode(name, kind, params, entry))
+        if entry.robot is not None:
+            try:
+                check_robot_name(entry.robot)
+            except ConfigError:
+                _fail(top, f"nodes.{name}.robot", f"a robot name (letters, digits, '_', '-'), got {entry.robot!r}")
+        planned.append(PlannedNode(name, kind, params, entry, entry.robot or spec.robot))
     _check_after_cycles(top, enabled)
     scenario = resolve_scenario(spec.scenario, spec.scenario_table, top)
+    for n in planned:
+        n.scenario = scenario if n.entry.scenario is None else resolve_scenario(n.entry.scenario, spec.scenario_table, top)
     if obstacles:
         _check_obstacles_leave_room(top, obstacles, planned, scenario)
     return LaunchPlan(path.resolve(), spec, planned, scenario, [p for p, _ in layers if str(p) != "--set"],
