@@ -53,6 +53,9 @@ final errors at that sample, the planner's outcome from the events between its `
 and the next). The run's own ``converged``, settling time and final errors are those of the
 goal in force at the end; a goal replaced before it converged is ``superseded``.
 
+Several robots in one file (a logger's ``robots``: topics ``/<robot>/<name>``): one run a robot,
+named ``<file> <robot>``, each from its own topics (``robots_in``, ``load_run(..., robot=)``).
+
 Times are the messages' header stamps (simulation time), from the first ground-truth sample.
 The file is decoded with its own embedded schemas (``mcap_ros2``), so old logs stay readable.
 """

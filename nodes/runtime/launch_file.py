@@ -19,6 +19,7 @@
         max_restarts: 2
       planner: {params_files: [planner_fast.yaml], required: true}
       viewer: {enabled: false}      # drop a node an included file declares
+      planner1: {node: planner, robot: mm1, scenario: 5}   # another robot's node: its own keys and scenario
     obstacles:                      # world frame; handed to every node whose schema has `obstacles`
       - {name: table, kind: box, center_world_m: [1.0, 0.0, 0.35], size_m: [0.6, 1.2, 0.7], yaw_rad: 0.0}
       - {name: pillar, kind: cylinder, center_world_m: [0.5, 1.0, 0.75], size_m: [0.1, 1.5]}  # r, height
@@ -36,6 +37,12 @@ same list to the plant and the planner (every node type whose parameter schema h
 ``obstacles`` field), and refuses ``obstacles`` among a node's own parameters. The file is
 refused when an obstacle overlaps the robot at its start (its arm's covering spheres, its base's
 boxes: :mod:`mmpc.model.clearance`) or contains the goal position.
+
+Several robots in one graph (launch_configs/two_robots.yaml): a node's ``robot`` (default the
+file's) gives its keys ``mmpc/<robot>/...`` and its ``scenario`` (default the file's) its start and
+goal; instance names stay unique across the file. The launcher follows every robot's nodes and,
+with ``stop_on_event``, ends the run once each robot has published one of the events; a logger
+records several robots with its ``robots`` parameter.
 
 A node's parameters apply in this order: its schema's defaults; then, for each launch file in
 merge order (included files first), that file's ``params_files`` and then its ``params``;
