@@ -31,6 +31,13 @@ recovery), from the report's ``planner_outcome``.
 The planner decides on its own feedback (the estimator's), which is why the launch files make
 its thresholds tighter (see launch_configs/common.yaml).
 
+The goal judged is the one the planner pursued (its ``goal/active`` in the log: a launch-file
+override of its goal counts, not Table 1's reference of the scenario number). A run whose goal
+changed (a ``reference`` published during it, e.g. ``mmpc goal``) has one row a goal, named
+``<run> goal <k>``, each with its own convergence, settling time (from when it was given) and
+final errors; the run's columns sit on its last row; the JSON's ``summary.goals`` lists them, and
+the run counts as converged only when every goal did (``superseded``: replaced before it had).
+
 Exit code: 0 when every run ended cleanly and converged, 1 otherwise, 2 for bad arguments or
 an invalid launch file (every file is validated before the first run starts).
 """
