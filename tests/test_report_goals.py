@@ -111,6 +111,13 @@ def test_a_goal_replaced_before_it_converged_is_superseded(tmp_path):
     assert not s.converged
 
 
+def test_the_same_goal_announced_again_is_one_goal(tmp_path):
+    goals = [((0.12, 0.988, 0.893), 0.4), ((0.12, 0.988, 0.893), 0.4)]  # e.g. a restarted planner's
+    synthesize_goals(tmp_path / "again.mcap", goals, p0=(0.0, 0.0, 1.4))
+    s = summarize(load_run(tmp_path / "again.mcap"))
+    assert len(s.goals) == 1 and s.converged
+
+
 def test_events_are_split_per_goal():
     ev = ["recording x", "goal a goal=0", "stuck t=1", "goal b goal=1", "gave_up t=9"]
     assert events_per_goal(ev, 2) == [["recording x", "goal a goal=0", "stuck t=1"], ["goal b goal=1", "gave_up t=9"]]

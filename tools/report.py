@@ -251,7 +251,10 @@ def load_run(path: str | Path, name: str | None = None, robot: str | None = None
         if channel.topic == T_REF:
             ref, ref_seen = _pose(msg), True
         elif channel.topic == T_GOAL:
-            goal, n_goals = _pose(msg), n_goals + 1
+            new = _pose(msg)
+            if goal is None or not (np.allclose(new[0], goal[0], atol=1e-12) and np.allclose(new[1], goal[1], atol=1e-12)):
+                n_goals += 1  # the same pose again (a restarted planner's announcement) is no new goal
+            goal = new
         elif channel.topic == T_EE:
             p, R = _pose(msg)
             ee_t.append(_stamp_s(msg.header))
@@ -326,9 +329,12 @@ def events_per_goal(events: list[str], n_goals: int) -> list[list[str]]:
     """The events of each of ``n_goals`` goals: split at the planner's ``goal`` events (the first
     goal's also gets what came before; a log whose first goal was not announced, the prefix)."""
     chunks: list[list[str]] = [[]]
+    last_goal = None
     for text in events:
-        if text.partition(" ")[0] == "goal":
+        word, _, detail = text.partition(" ")
+        if word == "goal" and detail != last_goal:  # the same goal announced again (a restart) goes on
             chunks.append([])
+            last_goal = detail
         chunks[-1].append(text)
     prefix, announced = chunks[0], chunks[1:]
     if len(announced) == n_goals and announced:
