@@ -81,8 +81,9 @@ _ROWS = [
     Topic("tf_static", "tf2_msgs/msg/TFMessage", "estimator", "once (latched)",
           "fixed transforms of the URDF, for viewers", subscribers=("logger", "viewers"), latched=True),
     Topic("reference", "geometry_msgs/msg/PoseStamped", "user / launcher", "on change",
-          "a new reference pose of ee_link in odom for the running planner (it starts from the "
-          "scenario's); latched",
+          "a new goal pose of ee_link in odom for the running planner (e.g. `mmpc goal`; it starts from "
+          "the launch file's; stamp on the graph's clock); latched; the planner answers on `events` "
+          "(`goal ... goal=<n>` or `goal_rejected <reason>`) and `goal/active`",
           subscribers=("planner", "logger"), latched=True),
     Topic("goal/active", "geometry_msgs/msg/PoseStamped", "planner", "at start + on change",
           "the goal the planner pursues (its first, then each accepted `reference`), ee_link in odom; "

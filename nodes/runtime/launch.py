@@ -76,8 +76,13 @@ def graph_text(plan: LaunchPlan) -> str:
         e = n.entry
         policy = "never" if e.restart == "never" else f"on-failure (max {e.max_restarts}, backoff {e.restart_backoff_s:g} s)"
         after = f", after {', '.join(e.after)}" if e.after else ""
+        own = ""  # several robots: the node's robot and scenario when not the file's
+        if e.robot is not None and e.robot != s.robot:
+            own += f", robot {e.robot}"
+        if e.scenario is not None and n.scenario is not None:
+            own += f", scenario {n.scenario.get('id') or 'inline'}"
         lines.append(f"  {n.name:<{width}}  type {n.kind}, {'required' if e.required else 'optional'}, "
-                     f"restart {policy}{after}")
+                     f"restart {policy}{after}{own}")
     kinds = {n.kind for n in plan.nodes}
     keys = (f"keys mmpc/{s.robot}/<name>" if s.wire == "mmpc" else
             f"wire ros2: keys {s.ros_domain_id}/{s.robot}/<name>/<type>/<hash>, ROS 2 topics /{s.robot}/<name>")
