@@ -141,3 +141,31 @@ def test_the_launcher_gives_the_logger_the_launch_file_to_record():
     (planner,) = [n for n in plan.nodes if n.kind == "planner"]
     argv = launcher._node_argv(planner, "tcp/127.0.0.1:7447")
     assert "launch_config" not in json.loads(argv[argv.index("--params-json") + 1])
+
+
+def test_two_robots_each_node_its_robot_and_scenario():
+    from mmpc.paths import LAUNCH_DIR
+
+    plan = load_launch_file(LAUNCH_DIR / "two_robots.yaml")
+    by_name = {n.name: n for n in plan.nodes}
+    assert plan.robots == ["mm0", "mm1"]
+    assert {n: by_name[n].robot for n in ("planner0", "plant0", "planner1", "plant1", "logger")} == {
+        "planner0": "mm0", "plant0": "mm0", "planner1": "mm1", "plant1": "mm1", "logger": "mm0"}
+    assert by_name["plant0"].scenario["id"] == 3 and by_name["plant1"].scenario["id"] == 5
+    assert by_name["planner1"].scenario["reference_pose_zyx"][5] == pytest.approx(1.5707963267948966)
+    assert by_name["logger"].params["robots"] == ["mm0", "mm1"] and by_name["logger"].scenario is None
+    assert "robot mm1, scenario 5" in graph_text(plan)
+
+
+def test_a_bad_node_robot_is_one_line_error(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump({"nodes": {"planner": {"robot": "a/b"}}}))
+    with pytest.raises(ConfigError, match=r"nodes.planner.robot"):
+        load_launch_file(path)
+
+
+def test_the_logger_names_topics_by_robot_when_it_records_several():
+    from mmpc.logger import samples as smp
+
+    assert smp.ros_topic("mmpc/mm1/ground_truth/ee_pose") == "/ground_truth/ee_pose"
+    assert smp.ros_topic("mmpc/mm1/ground_truth/ee_pose", namespaced=True) == "/mm1/ground_truth/ee_pose"
