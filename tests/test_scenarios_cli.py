@@ -119,3 +119,14 @@ def test_help_names_every_option():
     assert r.returncode == 0
     for opt in ("--only", "--mode", "--out", "--json", "--time-limit-s", "--seed", "--set"):
         assert opt in r.stdout
+
+
+def test_a_file_of_two_robots_gets_its_own_instances_overridden(tmp_path):
+    from mmpc.paths import LAUNCH_DIR
+    from mmpc.tools.scenarios import RunRequest, _overrides
+
+    sets = _overrides(RunRequest("two", LAUNCH_DIR / "two_robots.yaml"), tmp_path, mode=None, seed=None,
+                      time_limit_s=60.0, wall_limit_s=None, port=1234, extra=[])
+    assert "nodes.plant0.params.stop_after_s=60.0" in sets and "nodes.plant1.params.stop_after_s=60.0" in sets
+    assert not any(s.startswith("nodes.plant.") for s in sets)
+    assert any(s.startswith("nodes.logger.params.out=") and "two.mcap" in s for s in sets)

@@ -44,6 +44,7 @@ an invalid launch file (every file is validated before the first run starts).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import signal
@@ -210,25 +211,36 @@ class ScenarioRun:
         return self.exit_code == 0 and self.converged
 
 
+def _instances(req: RunRequest) -> tuple[str, list[str]]:
+    """The logger's instance name and the plants' (a file of several robots has one plant each)."""
+    try:
+        plan = load_launch_file(req.launch_file)
+    except ConfigError:
+        return "logger", ["plant"]  # the full validation below says what is wrong
+    loggers = [n.name for n in plan.nodes if n.kind == "logger"]
+    return (loggers[0] if loggers else "logger"), ([n.name for n in plan.nodes if n.kind == "plant"] or ["plant"])
+
+
 def _overrides(req: RunRequest, out: Path, *, mode: str | None, seed: int | None, time_limit_s: float | None,
                wall_limit_s: float | None, port: int, extra: list[str]) -> list[str]:
     """``--set`` items for this run (values as JSON, which the launcher's YAML parser reads)."""
+    logger, plants = _instances(req)
     sets = [f"router.endpoint={json.dumps(f'tcp/127.0.0.1:{port}')}",
-            f"nodes.logger.params.out={json.dumps(str(out / f'{req.name}.mcap'))}",
-            f"nodes.logger.params.launch_config={json.dumps(str(req.launch_file.resolve()))}"]
+            f"nodes.{logger}.params.out={json.dumps(str(out / f'{req.name}.mcap'))}",
+            f"nodes.{logger}.params.launch_config={json.dumps(str(req.launch_file.resolve()))}"]
     if mode is not None:
         sets.append(f"timing={mode}")
     if seed is not None:
         sets.append(f"seed={int(seed)}")
     if time_limit_s is not None:
-        sets.append(f"nodes.plant.params.stop_after_s={float(time_limit_s)!r}")
+        sets += [f"nodes.{plant}.params.stop_after_s={float(time_limit_s)!r}" for plant in plants]
     if wall_limit_s is not None:
         sets.append(f"duration_s={float(wall_limit_s)!r}")
     return sets + list(extra)
 
 
-def read_events(mcap_path: Path) -> list[str]:
-    """The ``events`` strings recorded in a log, in arrival order."""
+def read_events(mcap_path: Path, robot: str | None = None) -> list[str]:
+    """The ``events`` strings recorded in a log (``robot``: that robot's, in a file of several), in arrival order."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -236,7 +248,8 @@ def read_events(mcap_path: Path) -> list[str]:
 
     with open(mcap_path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        return [msg.data for _, _, _, msg in reader.iter_decoded_messages(topics=[topics.topic("events").ros_name])]
+        name = (f"/{robot}" if robot else "") + topics.topic("events").ros_name
+        return [msg.data for _, _, _, msg in reader.iter_decoded_messages(topics=[name])]
 
 
 def _stop_reason(events: list[str], exit_code: int | None) -> str:
@@ -275,8 +288,8 @@ def _launch(argv: list[str], log_path: Path) -> tuple[int, bool]:
     return code, interrupted
 
 
-def run_one(req: RunRequest, plan: LaunchPlan, sets: list[str], out: Path, pos_tol_m: float, ori_tol: float) -> ScenarioRun:
-    """Run one validated launch file and read its log back."""
+def run_one(req: RunRequest, plan: LaunchPlan, sets: list[str], out: Path, pos_tol_m: float, ori_tol: float) -> list[ScenarioRun]:
+    """Run one validated launch file and read its log back: one result, or one a robot for a file of several."""
     from mmpc.tools import report
 
     mcap, log = out / f"{req.name}.mcap", out / f"{req.name}.log"
@@ -289,13 +302,18 @@ def run_one(req: RunRequest, plan: LaunchPlan, sets: list[str], out: Path, pos_t
     result.wall_s = time.monotonic() - t0
     if not mcap.is_file():
         result.error, result.stop = f"no log written (see {log})", "interrupted" if interrupted else f"exit {result.exit_code}"
-        return result
-    try:
-        result.stop = "interrupted" if interrupted else _stop_reason(read_events(mcap), result.exit_code)
-        result.summary = asdict(report.summarize(report.load_run(mcap), pos_tol_m, ori_tol))
-    except Exception as exc:  # noqa: BLE001 - a cut file (killed logger) still gets a row
-        result.error = f"{mcap}: {exc}"
-    return result
+        return [result]
+    robots = report.robots_in(mcap) or [None]
+    results = []
+    for robot in robots:  # several robots in the file: one row each, from its own topics
+        r = result if robot is None else dataclasses.replace(result, name=f"{req.name} {robot}")
+        try:
+            r.stop = "interrupted" if interrupted else _stop_reason(read_events(mcap, robot), r.exit_code)
+            r.summary = asdict(report.summarize(report.load_run(mcap, name=r.name, robot=robot), pos_tol_m, ori_tol))
+        except Exception as exc:  # noqa: BLE001 - a cut file (killed logger) still gets a row
+            r.error = f"{mcap}: {exc}"
+        results.append(r)
+    return results
 
 
 def run_scenarios(requests: list[RunRequest], out: Path, *, mode: str | None = None, seed: int | None = None,
@@ -324,12 +342,12 @@ def run_scenarios(requests: list[RunRequest], out: Path, *, mode: str | None = N
         sets = _overrides(req, out, mode=mode, seed=seed, time_limit_s=time_limit_s, wall_limit_s=wall_limit_s,
                           port=free_port(), extra=list(extra_sets))
         say(f"[{k}/{len(planned)}] {req.name} ({plan.spec.timing}, seed {plan.spec.seed}) ... ", end="")
-        r = run_one(req, plan, sets, out, pos_tol_m, ori_tol)
-        results.append(r)
-        say(_progress_text(r))
-        if r.stop == "interrupted":
+        rows = run_one(req, plan, sets, out, pos_tol_m, ori_tol)
+        results += rows
+        say("; ".join(_progress_text(r) for r in rows))
+        if any(r.stop == "interrupted" for r in rows):
             break
-    readable = [Path(r.mcap) for r in results if r.summary is not None]
+    readable = list(dict.fromkeys(Path(r.mcap) for r in results if r.summary is not None))
     if figures and readable:
         from mmpc.tools import report
 
