@@ -26,6 +26,7 @@ EXERCISED_BY = {
     **{f"obstacles_{k}.yaml": "test_obstacles_e2e:test_obstacle_scenario_avoids_its_obstacles"
        for k in ("table", "pillar", "shelf")},
     "pedestal.yaml": "test_e2e_collisions:test_a_reachable_goal_on_the_real_robot_converges_with_no_contact",
+    "two_robots.yaml": "test_e2e_two_robots:test_both_robots_converge_each_judged_on_its_own_ground_truth",
 }
 
 

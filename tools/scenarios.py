@@ -31,12 +31,20 @@ recovery), from the report's ``planner_outcome``.
 The planner decides on its own feedback (the estimator's), which is why the launch files make
 its thresholds tighter (see launch_configs/common.yaml).
 
+The goal judged is the one the planner pursued (its ``goal/active`` in the log: a launch-file
+override of its goal counts, not Table 1's reference of the scenario number). A run whose goal
+changed (a ``reference`` published during it, e.g. ``mmpc goal``) has one row a goal, named
+``<run> goal <k>``, each with its own convergence, settling time (from when it was given) and
+final errors; the run's columns sit on its last row; the JSON's ``summary.goals`` lists them, and
+the run counts as converged only when every goal did (``superseded``: replaced before it had).
+
 Exit code: 0 when every run ended cleanly and converged, 1 otherwise, 2 for bad arguments or
 an invalid launch file (every file is validated before the first run starts).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import signal
@@ -185,7 +193,11 @@ class ScenarioRun:
 
     @property
     def converged(self) -> bool:
-        return bool(self.summary and self.summary["converged"])
+        """Every goal the planner pursued converged (a superseded goal did not)."""
+        if not self.summary:
+            return False
+        goals = self.summary.get("goals") or []
+        return bool(self.summary["converged"]) and all(g["converged"] for g in goals)
 
     @property
     def outcome(self) -> str:
@@ -199,25 +211,36 @@ class ScenarioRun:
         return self.exit_code == 0 and self.converged
 
 
+def _instances(req: RunRequest) -> tuple[str, list[str]]:
+    """The logger's instance name and the plants' (a file of several robots has one plant each)."""
+    try:
+        plan = load_launch_file(req.launch_file)
+    except ConfigError:
+        return "logger", ["plant"]  # the full validation below says what is wrong
+    loggers = [n.name for n in plan.nodes if n.kind == "logger"]
+    return (loggers[0] if loggers else "logger"), ([n.name for n in plan.nodes if n.kind == "plant"] or ["plant"])
+
+
 def _overrides(req: RunRequest, out: Path, *, mode: str | None, seed: int | None, time_limit_s: float | None,
                wall_limit_s: float | None, port: int, extra: list[str]) -> list[str]:
     """``--set`` items for this run (values as JSON, which the launcher's YAML parser reads)."""
+    logger, plants = _instances(req)
     sets = [f"router.endpoint={json.dumps(f'tcp/127.0.0.1:{port}')}",
-            f"nodes.logger.params.out={json.dumps(str(out / f'{req.name}.mcap'))}",
-            f"nodes.logger.params.launch_config={json.dumps(str(req.launch_file.resolve()))}"]
+            f"nodes.{logger}.params.out={json.dumps(str(out / f'{req.name}.mcap'))}",
+            f"nodes.{logger}.params.launch_config={json.dumps(str(req.launch_file.resolve()))}"]
     if mode is not None:
         sets.append(f"timing={mode}")
     if seed is not None:
         sets.append(f"seed={int(seed)}")
     if time_limit_s is not None:
-        sets.append(f"nodes.plant.params.stop_after_s={float(time_limit_s)!r}")
+        sets += [f"nodes.{plant}.params.stop_after_s={float(time_limit_s)!r}" for plant in plants]
     if wall_limit_s is not None:
         sets.append(f"duration_s={float(wall_limit_s)!r}")
     return sets + list(extra)
 
 
-def read_events(mcap_path: Path) -> list[str]:
-    """The ``events`` strings recorded in a log, in arrival order."""
+def read_events(mcap_path: Path, robot: str | None = None) -> list[str]:
+    """The ``events`` strings recorded in a log (``robot``: that robot's, in a file of several), in arrival order."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -225,7 +248,8 @@ def read_events(mcap_path: Path) -> list[str]:
 
     with open(mcap_path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        return [msg.data for _, _, _, msg in reader.iter_decoded_messages(topics=[topics.topic("events").ros_name])]
+        name = (f"/{robot}" if robot else "") + topics.topic("events").ros_name
+        return [msg.data for _, _, _, msg in reader.iter_decoded_messages(topics=[name])]
 
 
 def _stop_reason(events: list[str], exit_code: int | None) -> str:
@@ -264,8 +288,8 @@ def _launch(argv: list[str], log_path: Path) -> tuple[int, bool]:
     return code, interrupted
 
 
-def run_one(req: RunRequest, plan: LaunchPlan, sets: list[str], out: Path, pos_tol_m: float, ori_tol: float) -> ScenarioRun:
-    """Run one validated launch file and read its log back."""
+def run_one(req: RunRequest, plan: LaunchPlan, sets: list[str], out: Path, pos_tol_m: float, ori_tol: float) -> list[ScenarioRun]:
+    """Run one validated launch file and read its log back: one result, or one a robot for a file of several."""
     from mmpc.tools import report
 
     mcap, log = out / f"{req.name}.mcap", out / f"{req.name}.log"
@@ -278,13 +302,18 @@ def run_one(req: RunRequest, plan: LaunchPlan, sets: list[str], out: Path, pos_t
     result.wall_s = time.monotonic() - t0
     if not mcap.is_file():
         result.error, result.stop = f"no log written (see {log})", "interrupted" if interrupted else f"exit {result.exit_code}"
-        return result
-    try:
-        result.stop = "interrupted" if interrupted else _stop_reason(read_events(mcap), result.exit_code)
-        result.summary = asdict(report.summarize(report.load_run(mcap), pos_tol_m, ori_tol))
-    except Exception as exc:  # noqa: BLE001 - a cut file (killed logger) still gets a row
-        result.error = f"{mcap}: {exc}"
-    return result
+        return [result]
+    robots = report.robots_in(mcap) or [None]
+    results = []
+    for robot in robots:  # several robots in the file: one row each, from its own topics
+        r = result if robot is None else dataclasses.replace(result, name=f"{req.name} {robot}")
+        try:
+            r.stop = "interrupted" if interrupted else _stop_reason(read_events(mcap, robot), r.exit_code)
+            r.summary = asdict(report.summarize(report.load_run(mcap, name=r.name, robot=robot), pos_tol_m, ori_tol))
+        except Exception as exc:  # noqa: BLE001 - a cut file (killed logger) still gets a row
+            r.error = f"{mcap}: {exc}"
+        results.append(r)
+    return results
 
 
 def run_scenarios(requests: list[RunRequest], out: Path, *, mode: str | None = None, seed: int | None = None,
@@ -313,12 +342,12 @@ def run_scenarios(requests: list[RunRequest], out: Path, *, mode: str | None = N
         sets = _overrides(req, out, mode=mode, seed=seed, time_limit_s=time_limit_s, wall_limit_s=wall_limit_s,
                           port=free_port(), extra=list(extra_sets))
         say(f"[{k}/{len(planned)}] {req.name} ({plan.spec.timing}, seed {plan.spec.seed}) ... ", end="")
-        r = run_one(req, plan, sets, out, pos_tol_m, ori_tol)
-        results.append(r)
-        say(_progress_text(r))
-        if r.stop == "interrupted":
+        rows = run_one(req, plan, sets, out, pos_tol_m, ori_tol)
+        results += rows
+        say("; ".join(_progress_text(r) for r in rows))
+        if any(r.stop == "interrupted" for r in rows):
             break
-    readable = [Path(r.mcap) for r in results if r.summary is not None]
+    readable = list(dict.fromkeys(Path(r.mcap) for r in results if r.summary is not None))
     if figures and readable:
         from mmpc.tools import report
 
@@ -366,9 +395,25 @@ def _row(r: ScenarioRun) -> list[str]:
             r.stop, _num(r.wall_s, ".0f")]
 
 
+def _goal_rows(r: ScenarioRun) -> list[list[str]]:
+    """A run with several goals: one row a goal (its own convergence, settling from its start,
+    final errors); the run's columns (solve times, misses, violations, end, wall) on the last."""
+    run_row = _row(r)
+    goals = (r.summary or {}).get("goals") or []
+    if len(goals) <= 1:
+        return [run_row]
+    rows = []
+    for g in goals:
+        rows.append([f"{r.name} goal {g['index']}", r.timing, g["outcome"], _num(g["settling_time_s"], ".1f"),
+                     _mm(g["final_position_error_m"]), _num(g["final_orientation_error"], ".1e")] + [""] * 7)
+    rows[-1][6:] = run_row[6:]
+    return rows
+
+
 def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL) -> str:
-    """The Markdown table of the runs, the paper's row beneath, and what the columns mean."""
-    rows = [_row(r) for r in results]
+    """The Markdown table of the runs (one row a goal when a run had several), the paper's row
+    beneath, and what the columns mean."""
+    rows = [row for r in results for row in _goal_rows(r)]
     p = PAPER
     rows.append(["paper (Sec. 4)", "", p.converged, "", "< 1", "< 1e-5", f"{p.solve_time_mean_ms:g}",
                  f"{p.solve_time_max_ms:g}", f"{p.solve_time_std_ms:g}", "", "", "", ""])
@@ -385,7 +430,14 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
     lost = [f"{r.name}: {r.summary['messages_lost']}" for r in done if r.summary.get("messages_lost")]
     if lost:
         lines.append("Messages lost (logger sequence gaps): " + ", ".join(lost) + ".")
+    if any(len((r.summary or {}).get("goals") or []) > 1 for r in results):
+        lines.append("A run with several goals has one row a goal, each judged on the ground truth while it was in "
+                     "force (settling from when it was given; `superseded`: replaced before it converged); "
+                     "the run's columns are on its last row.")
     for r in results:
+        for g in ((r.summary or {}).get("goals") or [])[:-1]:
+            if g["outcome"] in ("stuck", "unreachable"):
+                lines.append(f"{r.name} goal {g['index']}: {g['outcome']}: {g['planner_outcome_detail']}")
         if r.outcome in ("stuck", "unreachable"):
             lines.append(f"{r.name}: {r.outcome}: {r.summary['planner_outcome_detail']}")
         if r.error:

@@ -14,10 +14,12 @@ import numpy as np
 
 from mmpc.model.pose import quat_from_rot
 from mmpc.msgs import codec
+from mmpc.nmpc.backends import Status
 from mmpc.planner.core import PlannerStep, StateSnapshot
+from mmpc.planner.progress import HELD_STATUS
 
 __all__ = ["ODOM_FRAME", "BASE_FRAME", "FALLBACK_CODES", "snapshot_from_msg", "reference_fields",
-           "command_msg", "solver_stats_msg", "path_msg"]
+           "goal_msg", "command_msg", "solver_stats_msg", "path_msg"]
 
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
@@ -64,6 +66,11 @@ def reference_fields(msg) -> dict:
             "frame_id": str(msg.header.frame_id)}
 
 
+def goal_msg(goal, stamp_ns: int):
+    """The goal in force (``goal/active``): a :class:`~mmpc.planner.core.Goal` as PoseStamped in odom."""
+    return reference_msg(stamp_ns, goal.p_world_ee, goal.R_world_ee)
+
+
 def reference_msg(stamp_ns: int, p_world_ee, R_world_ee, frame_id: str = ODOM_FRAME):
     """A goal as PoseStamped (what a user publishes on ``reference``)."""
     return _PoseStamped(header=_header(stamp_ns, frame_id), pose=_pose(p_world_ee, R_world_ee))
@@ -77,10 +84,24 @@ def command_msg(step: PlannerStep, stamp_ns: int):
                     fallback=FALLBACK_CODES[step.fallback])
 
 
+def status_text(status: int, text: str) -> str:
+    """``SolverStats.status_text``: the status's name first, then the backend's words, so that the
+    two fields say the same thing (``solved: iteration budget (4 iterations)``: a usable solution,
+    the real-time iteration stopped by its time budget; ``time_budget: ...``: no usable solution)."""
+    if int(status) == HELD_STATUS:
+        name = "held"
+    else:
+        try:
+            name = Status(int(status)).name.lower()
+        except ValueError:
+            name = f"status {int(status)}"
+    return f"{name}: {text}" if text and not text.startswith(name) else (text or name)
+
+
 def solver_stats_msg(step: PlannerStep, stamp_ns: int):
     """SolverStats of the same solve, with the command's header stamp and state stamp."""
     return _SolverStats(header=_header(stamp_ns, ""), state_stamp=_time(step.state_stamp_ns),
-                        backend=step.backend, status=int(step.status), status_text=step.status_text,
+                        backend=step.backend, status=int(step.status), status_text=status_text(step.status, step.status_text),
                         iterations=int(step.iterations), solve_time_s=float(step.solve_time_s),
                         cost=float(step.cost) if math.isfinite(step.cost) else NO_COST, position_error_m=float(step.position_error_m),
                         orientation_error=float(step.orientation_error), fallback=FALLBACK_CODES[step.fallback],

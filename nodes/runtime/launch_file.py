@@ -19,6 +19,7 @@
         max_restarts: 2
       planner: {params_files: [planner_fast.yaml], required: true}
       viewer: {enabled: false}      # drop a node an included file declares
+      planner1: {node: planner, robot: mm1, scenario: 5}   # another robot's node: its own keys and scenario
     obstacles:                      # world frame; handed to every node whose schema has `obstacles`
       - {name: table, kind: box, center_world_m: [1.0, 0.0, 0.35], size_m: [0.6, 1.2, 0.7], yaw_rad: 0.0}
       - {name: pillar, kind: cylinder, center_world_m: [0.5, 1.0, 0.75], size_m: [0.1, 1.5]}  # r, height
@@ -36,6 +37,12 @@ same list to the plant and the planner (every node type whose parameter schema h
 ``obstacles`` field), and refuses ``obstacles`` among a node's own parameters. The file is
 refused when an obstacle overlaps the robot at its start (its arm's covering spheres, its base's
 boxes: :mod:`mmpc.model.clearance`) or contains the goal position.
+
+Several robots in one graph (launch_configs/two_robots.yaml): a node's ``robot`` (default the
+file's) gives its keys ``mmpc/<robot>/...`` and its ``scenario`` (default the file's) its start and
+goal; instance names stay unique across the file. The launcher follows every robot's nodes and,
+with ``stop_on_event``, ends the run once each robot has published one of the events; a logger
+records several robots with its ``robots`` parameter.
 
 A node's parameters apply in this order: its schema's defaults; then, for each launch file in
 merge order (included files first), that file's ``params_files`` and then its ``params``;
@@ -82,6 +89,8 @@ class NodeEntry:
     args: list[str] = field(default_factory=list)  # extra `mmpc node` arguments (e.g. [--poll-s, "0.001"])
     env: dict[str, str] = field(default_factory=dict)  # extra environment variables
     identity: str | None = None  # with `security`: the certificate it presents (mmpc certs); default: its type
+    robot: str | None = None  # its keys mmpc/<robot>/...; default: the file's `robot` (several robots, one graph)
+    scenario: int | dict[str, Any] | None = None  # its scenario (as the file's `scenario`); default: the file's
 
 
 @dataclass
@@ -131,6 +140,8 @@ class PlannedNode:
     kind: str
     params: dict[str, Any]  # resolved (defaults applied), JSON-ready
     entry: NodeEntry
+    robot: str = "mm0"  # the node's robot (its entry's, else the file's)
+    scenario: dict[str, Any] | None = None  # the node's resolved scenario (its entry's, else the file's)
 
 
 @dataclass
@@ -141,6 +152,15 @@ class LaunchPlan:
     scenario: dict[str, Any] | None
     files: list[Path]  # the top file and every included file, in merge order
     obstacles: tuple[Obstacle, ...] = ()  # the launch file's obstacles, validated (in every such node's params)
+
+    @property
+    def robots(self) -> list[str]:
+        """The robots of the graph's nodes, the file's first (one for most files)."""
+        out = [self.spec.robot]
+        for n in self.nodes:
+            if n.robot not in out:
+                out.append(n.robot)
+        return out
 
     @property
     def stop_events(self) -> list[str]:
@@ -212,9 +232,16 @@ def load_launch_file(path: str | Path, overrides: dict | None = None) -> LaunchP
         check(entry.max_restarts >= 0, f"nodes.{name}.max_restarts", "an integer >= 0")
         check(entry.restart_backoff_s >= 0, f"nodes.{name}.restart_backoff_s", "a time >= 0 s")
         params = _node_params(name, kind, entry, layers, path.resolve(), obstacles)
-        planned.append(PlannedNode(name, kind, params, entry))
+        if entry.robot is not None:
+            try:
+                check_robot_name(entry.robot)
+            except ConfigError:
+                _fail(top, f"nodes.{name}.robot", f"a robot name (letters, digits, '_', '-'), got {entry.robot!r}")
+        planned.append(PlannedNode(name, kind, params, entry, entry.robot or spec.robot))
     _check_after_cycles(top, enabled)
     scenario = resolve_scenario(spec.scenario, spec.scenario_table, top)
+    for n in planned:
+        n.scenario = scenario if n.entry.scenario is None else resolve_scenario(n.entry.scenario, spec.scenario_table, top)
     if obstacles:
         _check_obstacles_leave_room(top, obstacles, planned, scenario)
     return LaunchPlan(path.resolve(), spec, planned, scenario, [p for p, _ in layers if str(p) != "--set"],
