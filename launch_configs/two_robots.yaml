@@ -33,6 +33,10 @@ nodes:
         ee_box_lower_m: &ee_box_lower_m [-3.0, -3.0, 0.4]
         ee_box_upper_m: &ee_box_upper_m [3.0, 3.0, 1.43]
         eps_manipulability: &eps_manipulability 1.0e-6
+        # the paper's OCP: with the arm kept off the chassis, scenarios 3 and 5 of the paper's
+        # geometry need more than 180 s (README, "The robot's body"); this file shows two
+        # robots, not collision avoidance (the plants still count the contacts)
+        collision_avoidance: false
       convergence: {position_threshold_m: 0.5e-3, orientation_threshold: 2.5e-6, hold_s: 1.0}
   estimator0:
     node: estimator
