@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "certs": ("mmpc.runtime.certs_cli", "a dev CA, TLS certificates per identity and secured zenoh configs (two hosts)"),
     "replay": ("mmpc.tools.replay", "play an MCAP log back on zenoh (original keys, encodings, attachments)"),
     "report": ("mmpc.tools.report", "figures (paper Figs. 3-5, solve times) and a summary table from MCAP logs"),
+    "reach": ("mmpc.tools.reachability", "reachability study: is a goal reachable without contact (IK, many seeds)"),
     "scenarios": ("mmpc.tools.scenarios", "run the paper's eight scenarios through the whole stack; one table beside the paper's"),
 }
 

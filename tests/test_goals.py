@@ -1,0 +1,111 @@
+"""Goal sets (mmpc.tools.goals) and their benchmark through the stack (mmpc.tools.bench_goals)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mmpc.errors import ConfigError
+from mmpc.model.pose import is_rotation, rot_zyx
+from mmpc.model.robot import cached_robot
+from mmpc.model.scenarios import load_scenarios
+from mmpc.tools.goals import MAX_XY_FROM_START_M, Goal, GoalSet, goal_box_m, goal_file, random_rotation, sample_goal
+
+SHIPPED = goal_file(1)
+
+
+def test_random_rotations_are_rotations_and_uniform():
+    rng = np.random.default_rng(0)
+    Rs = np.array([random_rotation(rng) for _ in range(4000)])
+    assert all(is_rotation(R) for R in Rs[:50])
+    # Haar measure: E[R] = 0, and the angle's cosine has mean -1/2 ... (tr R = 1 + 2 cos angle, E[tr R] = 0)
+    assert np.abs(Rs.mean(axis=0)).max() < 0.05
+    # the tool axis (third column) uniform on the sphere: each third of z in [-1, 1] gets a third of the samples
+    z = Rs[:, 2, 2]
+    counts = np.histogram(z, bins=[-1, -1 / 3, 1 / 3, 1])[0] / len(z)
+    assert np.allclose(counts, 1 / 3, atol=0.03)
+
+
+def test_sampled_goals_lie_in_the_backed_off_box_near_their_start():
+    rng = np.random.default_rng(3)
+    starts = load_scenarios()
+    lo, hi = goal_box_m()
+    assert np.allclose(lo, [-2.987, -2.987, 0.42]) and np.allclose(hi, [2.987, 2.987, 1.423])
+    for _ in range(200):
+        sid, p, zyx = sample_goal(rng, starts, (lo, hi))
+        assert sid in starts and np.all(p >= lo) and np.all(p <= hi)
+        assert np.linalg.norm(p[:2] - starts[sid].p_init[:2]) <= MAX_XY_FROM_START_M
+        assert zyx.shape == (3,)
+
+
+def test_goal_files_round_trip_and_bad_ones_are_refused(tmp_path):
+    gs = GoalSet("paper", [Goal(1, 3, (0.1, 0.2, 0.8), (0.0, 1.0, 0.5), True, True, {"seeds": 2})], {"seed": 9})
+    path = gs.write(tmp_path / "g.yaml", "a header")
+    assert path.read_text().startswith("# a header\n")
+    back = GoalSet.load(path)
+    assert back.variant == "paper" and back.goals == gs.goals and back.info["seed"] == 9
+    for text, needle in [("goals: []\n", "non-empty list 'goals'"),
+                         ("goals: [{id: 1, start_scenario: 9, p_world_m: [0, 0, 1], zyx_rad: [0, 0, 0]}]\n", "start_scenario"),
+                         ("goals: [{id: 1, start_scenario: 1, p_world_m: [0, 1], zyx_rad: [0, 0, 0]}]\n", "p_world_m"),
+                         ("variant: tall\ngoals: [{id: 1, start_scenario: 1, p_world_m: [0, 0, 1], zyx_rad: [0, 0, 0]}]\n", "variant")]:
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(text)
+        with pytest.raises(ConfigError, match=needle):
+            GoalSet.load(bad)
+
+
+def test_the_shipped_set_holds_50_contact_free_goals_whose_stored_poses_check_out():
+    from mmpc.plant.contacts import ContactChecker
+
+    gs = GoalSet.load(SHIPPED)
+    assert gs.variant == "paper" and len(gs.goals) >= 50
+    assert all(g.contact_free for g in gs.goals)
+    lo, hi = goal_box_m()
+    robot = cached_robot("paper")
+    checker = ContactChecker.standalone("paper")
+    try:
+        for g in gs.goals:
+            p = np.array(g.p_world_m)
+            assert np.all(p >= lo - 1e-9) and np.all(p <= hi + 1e-9)
+            pose = g.reach
+            pw, Rw = robot.fk_world_ee(pose["base_pose"], pose["q"])   # stored to 1e-6: errors of that order
+            assert np.linalg.norm(pw - p) < 1e-4, g.id
+            assert 3 - np.trace(Rw @ rot_zyx(*g.zyx_rad).T) < 1e-8, g.id
+            assert robot.manipulability(pose["q"]) >= 2e-6 * (1 - 1e-3)
+            checker.set_configuration(pose["q"], base_pose=pose["base_pose"])
+            assert checker.contacts(tol_m=0.0) == [], g.id
+    finally:
+        checker.close()
+
+
+def test_judge_against_goal_measures_the_goal_not_the_logs_reference():
+    from mmpc.tools.bench_goals import judge_against_goal
+    from mmpc.tools.report import RunLog
+
+    n = 50
+    t = np.linspace(0.0, 10.0, n)
+    p_goal = np.array([0.5, -0.2, 0.9])
+    p = p_goal + np.outer(np.exp(-t), [0.1, 0.0, 0.0])          # settles onto the goal
+    R = np.tile(np.eye(3), (n, 1, 1))
+    run = RunLog("r", Path("r.mcap"), t, p, R, np.tile([0.0, 0.0, 0.5], (n, 1)), np.tile(np.eye(3), (n, 1, 1)),
+                 t, np.zeros(n), np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool), None, None, False)
+    s = judge_against_goal(run, p_goal, np.eye(3))
+    assert s.converged and s.final_position_error_m < 1e-3 and s.reference_source == "goal"
+    assert 4.6 < s.settling_time_s < 4.9          # 0.1 e^-t <= 1e-3 from t = ln 100 = 4.61 s, on this grid 4.69 s
+    assert not judge_against_goal(run, p_goal, rot_zyx(0.0, 0.1, 0.0)).converged
+
+
+@pytest.mark.slow
+def test_three_goals_of_the_set_converge_through_the_stack(tmp_path):
+    from mmpc.tools.bench_goals import run_goals
+
+    gs = GoalSet.load(SHIPPED)
+    results = run_goals(gs, tmp_path, limit=3)
+    assert len(results) == 3
+    for r in results:
+        assert r.error is None, r.error
+        assert r.converged, r.why()
+        assert r.final_position_error_m < 1e-3 and r.final_orientation_error < 1e-5
+        assert r.violations == 0, r.violations_detail
+    assert (tmp_path / "goals.md").read_text().count("| yes |") == 3

@@ -1,0 +1,269 @@
+"""``mmpc bench --goals FILE``: a goal set (``mmpc.tools.goals``) through the whole stack, one run a goal.
+
+    mmpc bench --goals launch_configs/goals/random_1.yaml                  # every goal, lockstep
+    mmpc bench --goals launch_configs/goals/random_1.yaml --limit 10 --out runs/goals
+
+Each goal runs its start scenario's shipped launch file (``launch_configs/scenario_<start>.yaml``:
+router, logger, planner, estimator, plant) with the planner's first goal overridden
+(``--set nodes.planner.params.goal.p_world_m=[...]``, ``goal.zyx_rad``) and, for the
+``pedestal`` set, every node's ``variant`` set (the plant then starts from that variant's
+stored Table 1 start); the run's other keys as ``mmpc scenarios`` sets them
+(``mmpc.tools.scenarios``: a free port, the log, the seed, the 180 s simulated limit).
+
+Judged against THE GOAL, not against Table 1's reference of the start scenario (which
+``mmpc.tools.report`` would use for a run without a ``reference`` sample: issue 17):
+:func:`judge_against_goal` measures the plant's ground truth (``/ground_truth/ee_pose``)
+against the goal with the report's own summary (1 mm, E^theta 1e-5, eq. 16; settling time).
+Per goal: converged, settling time, final errors, the plant's violations, the planner's failed
+solves (commands from a fallback: the shifted tail or zero) and its last status. The summary:
+the rate converged, each failure with the planner's last status and events (``stuck``, ...).
+Exit code 0 when every goal converged, 1 otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mmpc.errors import ConfigError
+from mmpc.model.pose import rot_zyx
+from mmpc.tools.report import ORI_TOL, POS_TOL_M
+
+__all__ = ["judge_against_goal", "PlannerRecord", "planner_record", "GoalRun", "goal_sets", "run_goals", "table_text"]
+
+DEFAULT_OUT = Path("runs/goals")
+
+
+# --------------------------------------------------------------------------- judging a log
+def judge_against_goal(run, p_goal, R_goal, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL):
+    """The report's summary (``mmpc.tools.report.summarize``) of ``run`` (a ``RunLog``) with every
+    ground-truth sample measured against the goal (p_goal, R_goal) instead of the log's reference.
+
+    The one function to move into the report when it learns the goals a run pursued (issue 17)."""
+    from mmpc.tools import report
+
+    n = len(run.t_s)
+    judged = dataclasses.replace(run, p_ref=np.tile(np.asarray(p_goal, float), (n, 1)),
+                                 R_ref=np.tile(np.asarray(R_goal, float), (n, 1, 1)), reference_source="goal")
+    return report.summarize(judged, pos_tol_m, ori_tol)
+
+
+@dataclass
+class PlannerRecord:
+    """What the planner's solver_stats say of a run."""
+
+    solves: int = 0
+    failed: int = 0                                    # commands from a fallback (shifted tail or zero)
+    zero_commands: int = 0
+    last_status: str = ""                              # the last solve's status_text
+    last_failure: str = ""                             # the last failed solve's status_text
+    failure_reasons: dict[str, int] = field(default_factory=dict)   # status_text -> count (top 3)
+
+
+def planner_record(mcap_path: str | Path) -> PlannerRecord:
+    """Failed solves and statuses from the log's ``solver_stats``."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from mmpc.msgs import topics
+
+    rec, reasons = PlannerRecord(), Counter()
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=[topics.topic("solver_stats").ros_name]):
+            rec.solves += 1
+            rec.last_status = msg.status_text
+            if msg.fallback != 0:
+                rec.failed += 1
+                rec.zero_commands += msg.fallback == 2
+                rec.last_failure = msg.status_text
+                reasons[msg.status_text] += 1
+    rec.failure_reasons = dict(reasons.most_common(3))
+    return rec
+
+
+# --------------------------------------------------------------------------- the runs
+@dataclass
+class GoalRun:
+    """One goal's run and its verdict."""
+
+    goal_id: int
+    start_scenario: int
+    p_world_m: list[float]
+    zyx_rad: list[float]
+    mcap: str
+    stop: str = ""                     # the launcher's end: "converged t=..", "time limit", "exit N"
+    exit_code: int | None = None
+    wall_s: float | None = None
+    converged: bool = False
+    settling_time_s: float | None = None
+    final_position_error_m: float | None = None
+    final_orientation_error: float | None = None
+    violations: int | None = None
+    violations_detail: dict | None = None
+    planner: PlannerRecord | None = None
+    events: list[str] = field(default_factory=list)   # the planner's notable events (stuck, goal_rejected, ...)
+    error: str | None = None
+
+    def why(self) -> str:
+        """One line on a goal that did not converge."""
+        if self.error:
+            return self.error
+        p = self.planner or PlannerRecord()
+        parts = [f"ended by {self.stop or 'n/a'}", f"e_p {_mm(self.final_position_error_m)} mm",
+                 f"E^theta {_num(self.final_orientation_error, '.1e')}",
+                 f"{p.failed}/{p.solves} solves failed"]
+        if p.failed:
+            parts.append(f"last failure: {p.last_failure!r}")
+        parts.append(f"last status: {p.last_status!r}")
+        notable = [e for e in self.events if e.split(" ", 1)[0] in ("stuck", "unreachable", "goal_rejected", "gave_up")]
+        if notable:
+            parts.append(f"events: {'; '.join(notable[-2:])}")
+        return ", ".join(parts)
+
+
+def goal_sets(goal, variant: str) -> list[str]:
+    """The ``--set`` items that give a run its goal (and its variant)."""
+    sets = [f"nodes.planner.params.goal.p_world_m={json.dumps([float(v) for v in goal.p_world_m])}",
+            f"nodes.planner.params.goal.zyx_rad={json.dumps([float(v) for v in goal.zyx_rad])}"]
+    if variant != "paper":
+        from mmpc.model.scenarios import scenario_file as table_file
+
+        sets += [f"nodes.{n}.params.variant={variant}" for n in ("plant", "planner", "estimator")]
+        sets.append(f"scenario_table={json.dumps(str(table_file(variant)))}")
+    return sets
+
+
+_NOTABLE = ("stuck", "unreachable", "goal_rejected", "gave_up", "converged", "recovery")
+
+
+def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None = None,
+              time_limit_s: float = 180.0, extra_sets: list[str] = (), pos_tol_m: float = POS_TOL_M,
+              ori_tol: float = ORI_TOL, progress=None) -> list[GoalRun]:
+    """Run the goals one after the other (``--jobs 1``: one stack at a time on a shared machine)."""
+    from mmpc import config
+    from mmpc.runtime.launch_file import load_launch_file
+    from mmpc.runtime.processes import free_port
+    from mmpc.tools import report
+    from mmpc.tools.scenarios import RunRequest, _overrides, check_shared_settings, read_events, run_one, scenario_file
+
+    goals = goal_set.goals[:limit] if limit else goal_set.goals
+    out.mkdir(parents=True, exist_ok=True)
+    planned = []
+    for g in goals:  # every run is validated before the first starts
+        req = RunRequest(f"goal_{g.id}", scenario_file(g.start_scenario))
+        extra = goal_sets(g, goal_set.variant) + list(extra_sets)
+        sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
+                          port=0, extra=extra)
+        plan = load_launch_file(req.launch_file, overrides=config.parse_set(sets))
+        check_shared_settings(plan)
+        planned.append((g, req, plan, extra))
+    say = (lambda text, end="\n": (progress.write(text + end), progress.flush())) if progress else (lambda *a, **k: None)
+    results = []
+    for k, (g, req, plan, extra) in enumerate(planned, 1):
+        say(f"[{k}/{len(planned)}] goal {g.id} from scenario {g.start_scenario} ... ", end="")
+        sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
+                          port=free_port(), extra=extra)
+        r = run_one(req, plan, sets, out, pos_tol_m, ori_tol)
+        gr = GoalRun(g.id, g.start_scenario, list(g.p_world_m), list(g.zyx_rad), r.mcap, r.stop, r.exit_code, r.wall_s,
+                     error=r.error)
+        if r.summary is not None:
+            try:
+                s = judge_against_goal(report.load_run(r.mcap), g.p_world_m, rot_zyx(*g.zyx_rad), pos_tol_m, ori_tol)
+                gr.converged, gr.settling_time_s = s.converged, s.settling_time_s
+                gr.final_position_error_m, gr.final_orientation_error = s.final_position_error_m, s.final_orientation_error
+                gr.violations, gr.violations_detail = s.constraint_violations, _nonzero(s.violations_detail)
+                gr.planner = planner_record(r.mcap)
+                gr.events = [e for e in read_events(Path(r.mcap)) if e.split(" ", 1)[0] in _NOTABLE]
+            except Exception as exc:  # noqa: BLE001 - a cut log still gets a row
+                gr.error = f"{r.mcap}: {exc}"
+        results.append(gr)
+        say(("converged" if gr.converged else "NOT converged") + f" ({gr.stop}), e_p {_mm(gr.final_position_error_m)} mm, "
+            f"E^theta {_num(gr.final_orientation_error, '.1e')}, violations {gr.violations}; {_num(gr.wall_s, '.0f')} s wall")
+        if r.stop == "interrupted":
+            break
+    (out / "goals.md").write_text(table_text(results, goal_set))
+    (out / "goals.json").write_text(json.dumps({"goal_file": str(goal_set.path), "variant": goal_set.variant,
+                                                "converged": sum(r.converged for r in results),
+                                                "runs": [asdict(r) for r in results]}, indent=2) + "\n")
+    return results
+
+
+def _nonzero(detail: dict | None) -> dict | None:
+    return None if detail is None else {k: v for k, v in detail.items() if v}
+
+
+# --------------------------------------------------------------------------- the table
+def _num(x, spec: str, scale: float = 1.0) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "n/a"
+    return format(x * scale, spec)
+
+
+def _mm(x) -> str:
+    return _num(x, ".3f", 1e3)
+
+
+def table_text(results: list[GoalRun], goal_set=None) -> str:
+    """One row a goal, the rate, and one line per goal that did not converge."""
+    head = ["goal", "start", "p_world_m", "zyx_rad", "converged", "settling s", "final e_p mm", "final E^theta",
+            "violations", "failed solves", "run ended"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in results:
+        p = r.planner
+        lines.append("| " + " | ".join([
+            str(r.goal_id), str(r.start_scenario), "[" + ", ".join(f"{v:.3f}" for v in r.p_world_m) + "]",
+            "[" + ", ".join(f"{v:.2f}" for v in r.zyx_rad) + "]", "yes" if r.converged else "**no**",
+            _num(r.settling_time_s, ".1f"), _mm(r.final_position_error_m), _num(r.final_orientation_error, ".1e"),
+            "n/a" if r.violations is None else str(r.violations),
+            "n/a" if p is None else f"{p.failed}/{p.solves}", r.stop]) + " |")
+    n, ok = len(results), sum(r.converged for r in results)
+    clean = sum(r.converged and r.violations == 0 for r in results)
+    src = f" of {goal_set.path}" if goal_set is not None and goal_set.path else ""
+    lines += ["", f"{ok} of {n} goals{src} converged ({100.0 * ok / max(n, 1):.1f} %), {clean} of them with 0 "
+              f"violations at the plant: the plant's true end-effector error within {POS_TOL_M * 1e3:g} mm and "
+              f"E^theta {ORI_TOL:g} of the goal at the end of the run (judged against the goal, not Table 1)."]
+    for r in results:
+        if not r.converged:
+            lines.append(f"- goal {r.goal_id} (from scenario {r.start_scenario}): {r.why()}")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- command line
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", type=Path, metavar="FILE.yaml", help="a goal set (python -m mmpc.tools.goals)")
+    parser.add_argument("--limit", type=int, metavar="N", help="the first N goals only")
+    parser.add_argument("--jobs", type=int, default=1, help="runs at a time (only 1: the stacks share 2 cores)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"logs and tables (default {DEFAULT_OUT})")
+    parser.add_argument("--seed", type=int, help="the runs' seed (default the launch files')")
+    parser.add_argument("--time-limit-s", type=float, default=180.0, help="simulated time limit a run (default 180)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra launch override (repeatable)")
+    parser.add_argument("--json", action="store_true", help="the results as JSON on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mmpc.tools.goals import GoalSet
+
+    if args.jobs != 1:
+        raise ConfigError(f"--jobs {args.jobs}: only 1 is supported (one stack at a time)")
+    if args.limit is not None and args.limit < 1:
+        raise ConfigError(f"--limit {args.limit}: expected >= 1")
+    goal_set = GoalSet.load(args.file)
+    t0 = time.monotonic()
+    results = run_goals(goal_set, args.out, limit=args.limit, seed=args.seed, time_limit_s=args.time_limit_s,
+                        extra_sets=args.set, progress=sys.stderr if args.json else sys.stdout)
+    if args.json:
+        print((args.out / "goals.json").read_text(), end="")
+    else:
+        print()
+        print(table_text(results, goal_set), end="")
+        print(f"{time.monotonic() - t0:.0f} s wall; logs and tables (goals.md, goals.json) in {args.out}/")
+    return 0 if results and all(r.converged for r in results) else 1

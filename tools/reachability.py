@@ -1,0 +1,490 @@
+"""``mmpc reach``: is an end-effector goal reachable, and without contact? (issues 13 and 18)
+
+    mmpc reach                                   # Table 1's eight goals, both variants, a Markdown table
+    mmpc reach --variant pedestal --only 3 --seeds 200
+    mmpc reach --goal 0.5 0.2 0.8 0 pi/2 0       # one goal [x, y, z, a, b, c], R = Rz(a) Ry(b) Rx(c)
+    mmpc reach --no-collision                    # the paper's reachability: joint limits and singularity only
+
+The question, for a goal pose (p_world_ee, R_world_ee) and a robot variant: is there a
+configuration, the base pose (x, y, yaw) free and q within the joint limits, whose tool frame
+is at the goal (|e_p| < 1e-4 m, E^theta = 3 - tr(R R_r^T) < 1e-8, eq. 16), with no contact
+and det(J J^T) at or above the OCP's singularity threshold (``NmpcConfig.singularity_threshold``,
+2 eps: the stages' value, eq. 15e)?
+
+The method: one inverse-kinematics NLP (CasADi SX kinematics of ``mmpc.model.symbolic`` and
+``mmpc.model.collision``, solved by IPOPT) from many seeded random starts,
+
+    min_{x, y, yaw, q}  |p_world_ee - p_r|^2 + (3 - tr(R_world_ee R_r^T))      (1 m^2 ~ 1 of E^theta)
+    s.t.  q_lower <= q <= q_upper,   det(J J^T) >= threshold,
+          d(sphere_i, body) >= rho_i + margin   for the pairs that can meet (CONSTRAINED_PAIRS),
+
+where the spheres are the arm's covering spheres (``CollisionModel.spheres``: they contain the
+links' cylinders, so the constraints are conservative), the bodies the chassis box, the wheels,
+the WAM base box, the floor, the other arm spheres and the obstacles (``signed_distance_sx``;
+the chassis' footprint circles against obstacles that reach below its top). A seed whose
+optimum has zero error is a pose that reaches the goal; when no seed has one, the best optimum
+is the closest miss (the least error achievable under the constraints). Every pose returned
+is then VERIFIED with the exact model: the tool frame by ``RobotModel.fk_world_ee``
+(pinocchio), det(J J^T) by ``RobotModel.manipulability`` and contact with the URDF's own
+shapes by ``ContactChecker.standalone(variant).contacts(tol_m=0.0)`` (PyBullet, obstacles
+added as bodies). A seed counts as a hit only when the verification passes.
+
+``--inflation-m`` sets the spheres' inflation over the cylinders (default the OCP's, 15 mm: the
+study then answers "can the OCP's collision model reach it"); a small one (2 mm) answers for
+the exact shapes up to 2 mm. ``--no-collision`` drops the contact constraints (the paper's
+reachability; the verification still reports the contacts of the pose found).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass, field
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from mmpc.errors import ConfigError
+from mmpc.model.collision import INFLATION_M, CollisionModel
+from mmpc.model.obstacles import Obstacle, footprint_signed_distance_sx, signed_distance_sx, size3
+from mmpc.model.pose import orientation_error_metric, rot_zyx
+from mmpc.model.robot import cached_robot
+from mmpc.model.symbolic import symbolic_kinematics
+from mmpc.model.variants import VARIANTS, check_variant, srdf_path
+
+__all__ = ["POS_TOL_M", "ORI_TOL", "CONSTRAINED_PAIRS", "ReachPose", "ReachResult", "ReachabilityStudy",
+           "study_table1", "markdown_table", "parse_pose"]
+
+POS_TOL_M = 1e-4   # |p_world_ee - p_r| of a pose that reaches the goal, m
+ORI_TOL = 1e-8     # E^theta of a pose that reaches the goal (an angle of about 1e-4 rad)
+DEFAULT_SEEDS = 60
+
+#: Which covering spheres are kept off which bodies. From the measurement with the exact shapes
+#: over random q (prompts/collision_api.md; tests/test_model_collision.py): the chassis meets
+#: wam_link3..7, the wheels wam_link4..7, the floor wam_link5..7, the WAM base wam_link6..7,
+#: wam_link3 meets wam_link6..7; the wrist bodies never meet each other (and their inflated
+#: spheres would overlap at rest), the shoulder links (1, 2) never leave their place. Here the
+#: floor and the wheels take wam_link3..7 (harmless where they cannot meet, safer where the
+#: measurement's random q missed a corner). Only pairs the SRDF checks are constrained.
+CONSTRAINED_PAIRS: dict[str, tuple[str, ...]] = {
+    "base_link": ("wam_link3", "wam_link4", "wam_link5", "wam_link6", "wam_link7"),
+    "wheel": ("wam_link3", "wam_link4", "wam_link5", "wam_link6", "wam_link7"),
+    "floor": ("wam_link3", "wam_link4", "wam_link5", "wam_link6", "wam_link7"),
+    "wam_base": ("wam_link6", "wam_link7"),
+    "wam_link3": ("wam_link6", "wam_link7"),
+}
+
+
+def _singularity_threshold() -> float:
+    from mmpc.nmpc.config import NmpcConfig
+
+    return float(NmpcConfig().singularity_threshold)
+
+
+# --------------------------------------------------------------------------- results
+@dataclass
+class ReachPose:
+    """One configuration and what the exact model says of it."""
+
+    base_pose: list[float]        # x_m, y_m, yaw_rad
+    q: list[float]                # rad
+    position_error_m: float       # exact FK against the goal
+    orientation_error: float      # E^theta, eq. (16)
+    manipulability: float         # det(J J^T)
+    contacts: list[str]           # exact shapes, "a/b depth mm", deepest first
+    min_clearance_m: float        # the smallest signed distance of a checked pair (exact shapes; the
+                                  # wrist bodies among themselves, always within mm, not counted)
+    closest_pair: str             # ... and that pair
+    at_limits: list[int]          # joints (1-based) within 1e-3 rad of a limit
+    ipopt_status: str = ""
+
+    def reaches(self, threshold: float) -> bool:
+        return (self.position_error_m < POS_TOL_M and self.orientation_error < ORI_TOL
+                and self.manipulability >= threshold)
+
+    def ok(self, threshold: float, collision: bool) -> bool:
+        return self.reaches(threshold) and (not collision or not self.contacts)
+
+
+@dataclass
+class ReachResult:
+    """The study's verdict on one goal."""
+
+    variant: str
+    p_world_m: list[float]
+    zyx_rad: list[float]
+    collision: bool               # contact constraints on (False: the paper's reachability)
+    inflation_m: float
+    seeds: int
+    hits: int                     # seeds whose verified optimum reaches the goal (contact-free if collision)
+    found: bool
+    best: ReachPose | None        # a pose that reaches the goal: the hit of the largest clearance
+    closest: ReachPose | None     # when none reaches it: the feasible optimum of the least error
+    obstacles: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+# --------------------------------------------------------------------------- the NLP
+class ReachabilityStudy:
+    """The IK NLP of one variant (module doc), built once, solved from many seeds."""
+
+    def __init__(self, variant: str = "paper", *, collision: bool = True, inflation_m: float = INFLATION_M,
+                 obstacles: Sequence[Obstacle] = (), margin_m: float = 0.0, threshold: float | None = None):
+        self.variant = check_variant(variant)
+        self.collision = bool(collision)
+        self.inflation_m = float(inflation_m)
+        self.obstacles = tuple(obstacles)
+        self.threshold = _singularity_threshold() if threshold is None else float(threshold)
+        self.robot = cached_robot(variant)
+        kin = symbolic_kinematics(variant)
+        self.col = CollisionModel(self.robot, srdf_path(variant).read_text(), inflation_m, kinematics=kin)
+        self._checker = None
+
+        w = ca.SX.sym("w", 10)              # x_m, y_m, yaw_rad, q (7)
+        x, y, yaw, q = w[0], w[1], w[2], w[3:10]
+        p_goal, R_goal = ca.SX.sym("p_goal", 3), ca.SX.sym("R_goal", 3, 3)
+        c, s = ca.cos(yaw), ca.sin(yaw)
+        R_wb = ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
+        p_wb = ca.vertcat(x, y, self.robot.base_height_m)
+        p_be, R_be = kin.fk_base_ee_fn(q)
+        p_we, R_we = p_wb + R_wb @ p_be, R_wb @ R_be
+        e_p = p_we - p_goal
+        E_theta = 3 - ca.trace(R_we @ R_goal.T)                      # eq. (16)
+        f = ca.sumsqr(e_p) + E_theta
+
+        g, lbg = [], []
+        # det(J J^T) >= threshold (eq. 15e with the OCP's stage value), scaled to order 1; a
+        # hair above it so the exact check (>= threshold) passes at IPOPT's tolerance
+        g.append(kin.manipulability_fn(q) / self.threshold)
+        lbg.append(1.0 + 1e-4)
+        if self.collision:
+            g_col = self._contact_rows(q, p_wb, R_wb, margin_m)
+            g += g_col
+            lbg += [1e-6] * len(g_col)
+        self._n_rows = len(g)
+        nlp = {"x": w, "p": ca.vertcat(p_goal, ca.vec(R_goal)), "f": f, "g": ca.vertcat(*g)}
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-14,
+                "ipopt.acceptable_tol": 1e-10, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 300,
+                "ipopt.constr_viol_tol": 1e-8}
+        self.solver = ca.nlpsol("reach_ik", "ipopt", nlp, opts)
+        self.lbx = np.r_[-np.inf, -np.inf, -2 * math.pi, self.robot.q_lower]
+        self.ubx = np.r_[np.inf, np.inf, 2 * math.pi, self.robot.q_upper]
+        self.lbg = np.array(lbg)
+        self.fk_fn = ca.Function("fk_world", [w], [p_we, R_we])
+
+    def _contact_rows(self, q, p_wb, R_wb, margin_m: float) -> list:
+        """Signed distance minus radius minus margin, one row a (sphere, body) pair that can meet."""
+        col = self.col
+        C = col.sphere_centers_base_sx(q)                      # 3 x n in base_link
+        links, radii = list(col.sphere_links), col.sphere_radii_m
+        checked = {frozenset(p) for p in col.checked_pairs}
+        rows = []
+        poses0 = self.robot.link_poses_base(np.zeros(7))
+        for body, arm in CONSTRAINED_PAIRS.items():
+            for i, link in enumerate(links):
+                if link not in arm:
+                    continue
+                ci, ri = C[:, i], radii[i] + margin_m
+                if body == "floor":
+                    rows.append(ci[2] - col.floor_z_base_m - ri)
+                elif body in ("base_link", "wam_base"):
+                    if frozenset((body, link)) not in checked:
+                        continue
+                    for b, centre, size in col.base_boxes():
+                        if b == body:
+                            rows.append(signed_distance_sx("box", ci, ca.DM(centre), ca.DM(size), 0.0) - ri)
+                elif body == "wheel":
+                    for b in col.base_links:
+                        if not b.startswith("wheel_") or frozenset((b, link)) not in checked:
+                            continue
+                        p_b, R_b = poses0[b]
+                        for prim in col.primitives[b]:
+                            R_bs = R_b @ prim.R_link_shape           # the wheel's axis is its shape's z
+                            o = p_b + R_b @ np.asarray(prim.xyz_m)
+                            local = ca.DM(R_bs.T) @ (ci - ca.DM(o))   # the cylinder upright at the origin
+                            rows.append(signed_distance_sx("cylinder", local, ca.DM.zeros(3),
+                                                           ca.DM([prim.size_m[0], prim.size_m[1], 0.0]), 0.0) - ri)
+                else:  # another arm link's spheres
+                    if frozenset((body, link)) not in checked:
+                        continue
+                    for j, other in enumerate(links):
+                        if other == body:
+                            rows.append(ca.norm_2(ci - C[:, j]) - ri - radii[j])
+        for ob in self.obstacles:                               # every sphere, and the base's footprint
+            centre, sz = ca.DM(ob.center_world_m), ca.DM(size3(ob))
+            for i in range(len(links)):
+                p_i = p_wb + R_wb @ C[:, i]
+                rows.append(signed_distance_sx(ob.kind, p_i, centre, sz, ob.yaw_rad) - radii[i] - margin_m)
+            top_world = self.robot.base_height_m + float(col.chassis_box[0][2] + col.chassis_box[1][2] / 2)
+            if ob.bottom_world_m < top_world:
+                fc, fr = col.footprint_circles()
+                for k in range(len(fc)):
+                    p_k = p_wb[0:2] + R_wb[0:2, 0:2] @ ca.DM(fc[k])
+                    rows.append(footprint_signed_distance_sx(ob.kind, p_k, centre, sz, ob.yaw_rad) - fr - margin_m)
+        return rows
+
+    # ------------------------------------------------------------------ one seed
+    def solve_from(self, p_goal, R_goal, w0) -> tuple[np.ndarray, str]:
+        """IPOPT from ``w0`` (10: x, y, yaw, q); (w*, IPOPT's return status)."""
+        P = np.r_[np.asarray(p_goal, float), np.asarray(R_goal, float).reshape(-1, order="F")]
+        sol = self.solver(x0=w0, p=P, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=np.inf)
+        return np.array(sol["x"]).reshape(-1), str(self.solver.stats().get("return_status", ""))
+
+    def seed(self, p_goal, rng: np.random.Generator) -> np.ndarray:
+        """A random start: q uniform within the limits, yaw uniform, the base placed so that the
+        tool is above or below the goal."""
+        lo, hi = self.robot.q_lower, self.robot.q_upper
+        q = lo + (hi - lo) * rng.uniform(0.02, 0.98, 7)
+        yaw = rng.uniform(-math.pi, math.pi)
+        p_be, _ = self.robot.fk_base_ee(q)
+        c, s = math.cos(yaw), math.sin(yaw)
+        xy = np.asarray(p_goal, float)[:2] - np.array([c * p_be[0] - s * p_be[1], s * p_be[0] + c * p_be[1]])
+        return np.r_[xy, yaw, q]
+
+    # ------------------------------------------------------------------ the exact check
+    @property
+    def checker(self):
+        if self._checker is None:
+            from mmpc.plant.contacts import ContactChecker
+
+            self._checker = ContactChecker.standalone(self.variant)
+            for ob in self.obstacles:
+                self._checker.add_obstacle_body(ob.name, _bullet_body(self._checker._bc, ob))
+        return self._checker
+
+    def verify(self, p_goal, R_goal, base_pose, q, status: str = "") -> ReachPose:
+        """The pose judged by the exact model (module doc)."""
+        base_pose, q = np.asarray(base_pose, float), np.asarray(q, float)
+        p, R = self.robot.fk_world_ee(base_pose, q)
+        chk = self.checker
+        chk.set_configuration(q, base_pose=tuple(base_pose))
+        contacts = chk.contacts(tol_m=0.0)
+        near = {k: v for k, v in chk.distances(max_distance_m=1.0).items() if not _wrist_pair(k)}
+        lo, hi = self.robot.q_lower, self.robot.q_upper
+        return ReachPose(
+            base_pose=[float(v) for v in base_pose], q=[float(v) for v in q],
+            position_error_m=float(np.linalg.norm(p - np.asarray(p_goal))),
+            orientation_error=float(orientation_error_metric(R, R_goal)),
+            manipulability=float(self.robot.manipulability(q)),
+            contacts=[str(c) for c in contacts],
+            min_clearance_m=float(min((d for d, _ in near.values()), default=1.0)),
+            closest_pair=min(near, key=lambda k: near[k][0]) if near else "",
+            at_limits=[i + 1 for i in range(7) if min(q[i] - lo[i], hi[i] - q[i]) < 1e-3],
+            ipopt_status=status)
+
+    def close(self) -> None:
+        if self._checker is not None:
+            self._checker.close()
+            self._checker = None
+
+    # ------------------------------------------------------------------ the study
+    def study(self, p_goal, zyx_rad, seeds: int = DEFAULT_SEEDS, rng_seed: int = 0,
+              stop_after_hits: int | None = None) -> ReachResult:
+        """Solve from ``seeds`` seeded random starts; verdict, best pose or closest miss."""
+        p_goal = np.asarray(p_goal, float)
+        R_goal = rot_zyx(*zyx_rad)
+        rng = np.random.default_rng(rng_seed)
+        hits: list[ReachPose] = []
+        feasible: list[tuple[float, ReachPose]] = []
+        n = 0
+        for n in range(1, seeds + 1):
+            w, status = self.solve_from(p_goal, R_goal, self.seed(p_goal, rng))
+            pose = self.verify(p_goal, R_goal, w[:3], w[3:], status)
+            if pose.ok(self.threshold, self.collision):
+                hits.append(pose)
+                if stop_after_hits and len(hits) >= stop_after_hits:
+                    break
+            elif pose.manipulability >= self.threshold and (not self.collision or not pose.contacts):
+                feasible.append((pose.position_error_m ** 2 + pose.orientation_error, pose))
+        best = max(hits, key=lambda h: h.min_clearance_m) if hits else None
+        closest = None if hits else (min(feasible, key=lambda t: t[0])[1] if feasible else None)
+        return ReachResult(self.variant, [float(v) for v in p_goal], [float(v) for v in zyx_rad], self.collision,
+                           self.inflation_m, n, len(hits), bool(hits), best, closest,
+                           [o.name for o in self.obstacles])
+
+
+_WRIST = {"wam_link4", "wam_link5", "wam_link6", "wam_link7"}
+
+
+def _wrist_pair(key: str) -> bool:
+    """The wrist bodies among themselves: always within millimetres, never overlapping (they
+    are not counted in the clearance)."""
+    a, _, b = key.partition("/")
+    return a in _WRIST and b in _WRIST
+
+
+def _bullet_body(bc, ob: Obstacle) -> int:
+    """A static, collision-only PyBullet body of ``ob`` (for the exact check)."""
+    if ob.kind == "box":
+        shape = bc.createCollisionShape(bc.GEOM_BOX, halfExtents=[s / 2 for s in ob.size_m])
+    elif ob.kind == "sphere":
+        shape = bc.createCollisionShape(bc.GEOM_SPHERE, radius=ob.size_m[0])
+    else:
+        shape = bc.createCollisionShape(bc.GEOM_CYLINDER, radius=ob.size_m[0], height=ob.size_m[1])
+    orn = bc.getQuaternionFromEuler([0.0, 0.0, ob.yaw_rad])
+    return bc.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape, basePosition=list(ob.center_world_m),
+                              baseOrientation=orn)
+
+
+# --------------------------------------------------------------------------- Table 1
+def study_table1(variants: Sequence[str] = VARIANTS, only: Sequence[int] | None = None, *, seeds: int = DEFAULT_SEEDS,
+                 rng_seed: int = 0, collision: bool = True, inflation_m: float = INFLATION_M,
+                 obstacles: Sequence[Obstacle] = (), progress=None) -> list[tuple[int, ReachResult]]:
+    """The study of Table 1's references, per variant: [(scenario id, result)]."""
+    from mmpc.model.scenarios import load_scenarios
+
+    out = []
+    for variant in variants:
+        study = ReachabilityStudy(variant, collision=collision, inflation_m=inflation_m, obstacles=obstacles)
+        try:
+            for sid, sc in load_scenarios(variant=variant).items():
+                if only and sid not in only:
+                    continue
+                r = study.study(sc.p_ref, sc.reference_pose_zyx[3:], seeds=seeds, rng_seed=rng_seed + sid)
+                out.append((sid, r))
+                if progress:
+                    progress.write(f"{variant} scenario {sid}: {_verdict(r)}\n")
+                    progress.flush()
+        finally:
+            study.close()
+    return out
+
+
+def _fmt_pose(p: ReachPose) -> str:
+    b = ", ".join(f"{v:.3f}" for v in p.base_pose)
+    q = ", ".join(f"{v:.2f}" for v in p.q)
+    lim = f"; q{','.join(map(str, p.at_limits))} at limit" if p.at_limits else ""
+    return (f"base ({b}), q ({q}); det {p.manipulability:.1e}, clearance {1e3 * p.min_clearance_m:.0f} mm "
+            f"({p.closest_pair}){lim}")
+
+
+def _verdict(r: ReachResult) -> str:
+    if r.found:
+        return f"reachable, {r.hits}/{r.seeds} seeds: {_fmt_pose(r.best)}"
+    if r.closest is None:
+        return f"NOT reachable, {r.seeds} seeds, no seed ended feasible"
+    c = r.closest
+    return (f"NOT reachable, {r.seeds} seeds; closest {1e3 * c.position_error_m:.1f} mm / E^theta "
+            f"{c.orientation_error:.2e}: {_fmt_pose(c)}")
+
+
+def markdown_table(rows: Sequence[tuple[int | str, ReachResult]], kinematic: dict | None = None) -> str:
+    """One line a (goal, variant); ``kinematic``: {(id, variant): ReachResult without contact constraints}."""
+    head = ["scenario", "variant", "contact-free reachable", "seeds found", "pose found / closest miss"]
+    if kinematic is not None:
+        head.insert(4, "without contact constraints")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for sid, r in rows:
+        if r.found:
+            cell = _fmt_pose(r.best)
+        elif r.closest is not None:
+            c = r.closest
+            cell = f"miss {1e3 * c.position_error_m:.1f} mm / E^theta {c.orientation_error:.1e}: {_fmt_pose(c)}"
+        else:
+            cell = "no feasible optimum"
+        row = [str(sid), r.variant, "yes" if r.found else "**no**", f"{r.hits}/{r.seeds}"]
+        if kinematic is not None:
+            k = kinematic.get((sid, r.variant))
+            row.append("n/a" if k is None else (f"yes ({k.hits}/{k.seeds}" + (
+                f"; that pose touches: {k.best.contacts[0]}" if k.found and k.best.contacts else "") + ")"
+                if k.found else "no"))
+        lines.append("| " + " | ".join(row + [cell]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- command line
+def parse_pose(values: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """``x y z a b c`` (numbers or pi expressions) -> (p, zyx)."""
+    from mmpc.model.scenarios import parse_number
+
+    if len(values) != 6:
+        raise ConfigError(f"--goal: expected 6 values x y z a b c, got {len(values)}")
+    v = np.array([parse_number(s if not _is_float(s) else float(s), f"--goal[{i}]") for i, s in enumerate(values)])
+    return v[:3], v[3:]
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--variant", choices=(*VARIANTS, "both"), default="both", help="robot variant (default both)")
+    parser.add_argument("--only", metavar="IDS", help="Table 1 scenarios, e.g. 1,3 or 2-5 (default all)")
+    parser.add_argument("--goal", nargs=6, metavar=("X", "Y", "Z", "A", "B", "C"), help="one goal instead of Table 1's")
+    parser.add_argument("--seeds", type=int, default=DEFAULT_SEEDS, help=f"random IK starts a goal (default {DEFAULT_SEEDS})")
+    parser.add_argument("--rng-seed", type=int, default=0, help="seed of the starts (default 0; Table 1: + scenario id)")
+    parser.add_argument("--inflation-m", type=float, default=INFLATION_M,
+                        help=f"covering spheres' inflation over the cylinders (default the OCP's {INFLATION_M:g} m)")
+    parser.add_argument("--no-collision", action="store_true", help="no contact constraints (the paper's reachability)")
+    parser.add_argument("--compare", action="store_true", help="also run without contact constraints, one more column")
+    parser.add_argument("--obstacles", metavar="FILE.yaml", help="a YAML file with an `obstacles:` list (world frame)")
+    parser.add_argument("--json", action="store_true", help="results as JSON on stdout")
+    parser.add_argument("--out", metavar="DIR", help="also write reach.md and reach.json into DIR")
+
+
+def _load_obstacles(path: str | None) -> tuple[Obstacle, ...]:
+    if not path:
+        return ()
+    from mmpc import config
+    from mmpc.model.obstacles import parse_obstacles
+
+    doc = config.load_yaml(path)
+    return parse_obstacles(doc.get("obstacles") if isinstance(doc, dict) else doc, source=f"{path}: obstacles")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mmpc.tools.scenarios import parse_only
+
+    if args.seeds < 1 or not (args.inflation_m > 0):
+        raise ConfigError("--seeds: expected >= 1; --inflation-m: expected > 0")
+    variants = VARIANTS if args.variant == "both" else (args.variant,)
+    obstacles = _load_obstacles(args.obstacles)
+    collision = not args.no_collision
+    kw = dict(seeds=args.seeds, rng_seed=args.rng_seed, inflation_m=args.inflation_m, obstacles=obstacles)
+    if args.goal:
+        p, zyx = parse_pose(args.goal)
+        rows, kin_rows = [], []
+        for v in variants:
+            for coll, dest in ((collision, rows), (False, kin_rows)):
+                if dest is kin_rows and not (args.compare and collision):
+                    continue
+                s = ReachabilityStudy(v, collision=coll, inflation_m=args.inflation_m, obstacles=obstacles)
+                try:
+                    dest.append(("goal", s.study(p, zyx, seeds=args.seeds, rng_seed=args.rng_seed)))
+                finally:
+                    s.close()
+    else:
+        only = parse_only(args.only) if args.only else None
+        rows = study_table1(variants, only, collision=collision, progress=sys.stderr, **kw)
+        kin_rows = study_table1(variants, only, collision=False, progress=sys.stderr, **kw) if args.compare and collision else []
+    kinematic = {(sid, r.variant): r for sid, r in kin_rows} if kin_rows else None
+    doc = json.dumps({"rows": [{"goal": sid, **r.as_dict()} for sid, r in rows],
+                      "without_contact_constraints": [{"goal": sid, **r.as_dict()} for sid, r in kin_rows]}, indent=2)
+    table = markdown_table(rows, kinematic)
+    if args.out:
+        from pathlib import Path
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "reach.json").write_text(doc + "\n")
+        (out / "reach.md").write_text(table)
+    print(doc if args.json else table, end="\n" if args.json else "")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mmpc.tools.reachability", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
