@@ -188,13 +188,18 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None
         results.append(gr)
         say(("converged" if gr.converged else "NOT converged") + f" ({gr.stop}), e_p {_mm(gr.final_position_error_m)} mm, "
             f"E^theta {_num(gr.final_orientation_error, '.1e')}, violations {gr.violations}; {_num(gr.wall_s, '.0f')} s wall")
+        _write_tables(out, results, goal_set)  # after every run: a stopped benchmark keeps what it measured
         if r.stop == "interrupted":
             break
+    _write_tables(out, results, goal_set)
+    return results
+
+
+def _write_tables(out: Path, results: list[GoalRun], goal_set) -> None:
     (out / "goals.md").write_text(table_text(results, goal_set))
     (out / "goals.json").write_text(json.dumps({"goal_file": str(goal_set.path), "variant": goal_set.variant,
                                                 "converged": sum(r.converged for r in results),
                                                 "runs": [asdict(r) for r in results]}, indent=2) + "\n")
-    return results
 
 
 def _nonzero(detail: dict | None) -> dict | None:

@@ -16,10 +16,12 @@ A goal is drawn as follows (``sample_goal``), with one seeded generator for the 
 
 It is kept only when the reachability study (``mmpc.tools.reachability``: the IK on the
 OCP's covering spheres, verified with the exact shapes, det(J J^T) >= the OCP's threshold)
-finds a contact-free pose reaching it, with up to ``seeds_per_goal`` random starts (it stops at
-the first verified hit). The study's verdict and pose are stored with each goal. A second set,
+finds a contact-free pose reaching it, with up to ``seeds_per_goal`` random starts (15; it stops
+at the first verified hit: a goal of Table 1 that is reachable is found by 70 to 100 % of the
+starts, so a reachable goal is rarely missed, and a missed one only makes the set conservative). The study's verdict and pose are stored with each goal. A second set,
 ``random_<seed>_kinematic.yaml``, keeps every candidate reachable without the contact
-constraints (the paper's notion), each marked with its contact-free verdict.
+constraints (the paper's notion; ``kinematic_seeds`` = 10 starts for a goal not found
+contact-free), each marked with its contact-free verdict.
 
 File format (``GoalSet.load``)::
 
@@ -55,7 +57,8 @@ __all__ = ["GOALS_DIR", "MAX_XY_FROM_START_M", "Goal", "GoalSet", "goal_box_m", 
 
 GOALS_DIR = LAUNCH_DIR / "goals"
 MAX_XY_FROM_START_M = 3.0
-DEFAULT_SEEDS_PER_GOAL = 40
+DEFAULT_SEEDS_PER_GOAL = 15
+DEFAULT_KINEMATIC_SEEDS = 10
 
 
 @dataclass(frozen=True)
@@ -198,7 +201,8 @@ def _reach_record(r) -> dict:
 
 
 def generate(variant: str = "paper", count: int = 60, seed: int = 1, seeds_per_goal: int = DEFAULT_SEEDS_PER_GOAL,
-             max_candidates: int = 1000, progress=None) -> tuple[GoalSet, GoalSet]:
+             max_candidates: int = 1000, kinematic_seeds: int = DEFAULT_KINEMATIC_SEEDS,
+             progress=None) -> tuple[GoalSet, GoalSet]:
     """(the contact-free set of ``count`` goals, the set reachable without contact constraints)."""
     from mmpc.model.scenarios import load_scenarios
     from mmpc.tools.reachability import ReachabilityStudy
@@ -214,8 +218,8 @@ def generate(variant: str = "paper", count: int = 60, seed: int = 1, seeds_per_g
         while len(kept) < count and n < max_candidates:
             n += 1
             sid, p, zyx = sample_goal(rng, starts, box)
-            r = free.study(p, zyx, seeds=seeds_per_goal, rng_seed=seed * 100_000 + n, stop_after_hits=1)
-            rk = r if r.found else kin.study(p, zyx, seeds=seeds_per_goal, rng_seed=seed * 100_000 + n, stop_after_hits=1)
+            r = free.study(p, zyx, seeds=seeds_per_goal, rng_seed=seed * 100_000 + n, stop_after_hits=1, miss_seeds=0)
+            rk = r if r.found else kin.study(p, zyx, seeds=kinematic_seeds, rng_seed=seed * 100_000 + n, stop_after_hits=1, miss_seeds=0)
             base = dict(start_scenario=sid, p_world_m=tuple(round(float(v), 6) for v in p),
                         zyx_rad=tuple(round(float(v), 6) for v in zyx))
             if r.found:
@@ -234,7 +238,7 @@ def generate(variant: str = "paper", count: int = 60, seed: int = 1, seeds_per_g
     info = {"seed": seed, "candidates": n, "orientation": "uniform on SO(3)",
             "box_m": {"lower": [float(v) for v in box[0]], "upper": [float(v) for v in box[1]]},
             "max_xy_from_start_m": MAX_XY_FROM_START_M,
-            "study": {"seeds_per_goal": seeds_per_goal, "stop_after_hits": 1, "inflation_m": free.inflation_m,
+            "study": {"seeds_per_goal": seeds_per_goal, "kinematic_seeds": kinematic_seeds, "stop_after_hits": 1, "inflation_m": free.inflation_m,
                       "singularity_threshold": free.threshold}}
     return (GoalSet(variant, kept, {**info, "kept": "contact-free reachable", "count": len(kept)}),
             GoalSet(variant, kinematic, {**info, "kept": "reachable without contact constraints", "count": len(kinematic)}))

@@ -122,6 +122,7 @@ class ReachResult:
     found: bool
     best: ReachPose | None        # a pose that reaches the goal: the hit of the largest clearance
     closest: ReachPose | None     # when none reaches it: the feasible optimum of the least error
+    closest_at_orientation: ReachPose | None = None   # ... and the least position error at the goal's orientation
     obstacles: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -166,11 +167,16 @@ class ReachabilityStudy:
             g += g_col
             lbg += [1e-6] * len(g_col)
         self._n_rows = len(g)
-        nlp = {"x": w, "p": ca.vertcat(p_goal, ca.vec(R_goal)), "f": f, "g": ca.vertcat(*g)}
+        P = ca.vertcat(p_goal, ca.vec(R_goal))
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-14,
                 "ipopt.acceptable_tol": 1e-10, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 300,
                 "ipopt.constr_viol_tol": 1e-8}
-        self.solver = ca.nlpsol("reach_ik", "ipopt", nlp, opts)
+        self.solver = ca.nlpsol("reach_ik", "ipopt", {"x": w, "p": P, "f": f, "g": ca.vertcat(*g)}, opts)
+        # the second IK, for a goal out of reach: the least position error with the orientation
+        # held at the goal's (E^theta <= ORI_TOL / 2), under the same constraints
+        self.solver_position = ca.nlpsol("reach_ik_position", "ipopt",
+                                         {"x": w, "p": P, "f": ca.sumsqr(e_p), "g": ca.vertcat(*g, E_theta / ORI_TOL)},
+                                         opts)
         self.lbx = np.r_[-np.inf, -np.inf, -2 * math.pi, self.robot.q_lower]
         self.ubx = np.r_[np.inf, np.inf, 2 * math.pi, self.robot.q_upper]
         self.lbg = np.array(lbg)
@@ -228,11 +234,15 @@ class ReachabilityStudy:
         return rows
 
     # ------------------------------------------------------------------ one seed
-    def solve_from(self, p_goal, R_goal, w0) -> tuple[np.ndarray, str]:
-        """IPOPT from ``w0`` (10: x, y, yaw, q); (w*, IPOPT's return status)."""
+    def solve_from(self, p_goal, R_goal, w0, orientation_held: bool = False) -> tuple[np.ndarray, str]:
+        """IPOPT from ``w0`` (10: x, y, yaw, q); (w*, IPOPT's return status). ``orientation_held``:
+        the second IK (least position error at the goal's orientation)."""
         P = np.r_[np.asarray(p_goal, float), np.asarray(R_goal, float).reshape(-1, order="F")]
-        sol = self.solver(x0=w0, p=P, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=np.inf)
-        return np.array(sol["x"]).reshape(-1), str(self.solver.stats().get("return_status", ""))
+        solver = self.solver_position if orientation_held else self.solver
+        lbg = np.r_[self.lbg, -np.inf] if orientation_held else self.lbg
+        ubg = np.r_[np.full(len(self.lbg), np.inf), 0.5] if orientation_held else np.inf
+        sol = solver(x0=w0, p=P, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
+        return np.array(sol["x"]).reshape(-1), str(solver.stats().get("return_status", ""))
 
     def seed(self, p_goal, rng: np.random.Generator) -> np.ndarray:
         """A random start: q uniform within the limits, yaw uniform, the base placed so that the
@@ -283,8 +293,10 @@ class ReachabilityStudy:
 
     # ------------------------------------------------------------------ the study
     def study(self, p_goal, zyx_rad, seeds: int = DEFAULT_SEEDS, rng_seed: int = 0,
-              stop_after_hits: int | None = None) -> ReachResult:
-        """Solve from ``seeds`` seeded random starts; verdict, best pose or closest miss."""
+              stop_after_hits: int | None = None, miss_seeds: int = 40) -> ReachResult:
+        """Solve from ``seeds`` seeded random starts; verdict, best pose or closest miss (then the
+        second IK from ``miss_seeds`` starts: the least position error at the goal's orientation;
+        0 skips it)."""
         p_goal = np.asarray(p_goal, float)
         R_goal = rot_zyx(*zyx_rad)
         rng = np.random.default_rng(rng_seed)
@@ -302,8 +314,17 @@ class ReachabilityStudy:
                 feasible.append((pose.position_error_m ** 2 + pose.orientation_error, pose))
         best = max(hits, key=lambda h: h.min_clearance_m) if hits else None
         closest = None if hits else (min(feasible, key=lambda t: t[0])[1] if feasible else None)
+        at_orientation = None
+        if not hits and miss_seeds:
+            for _ in range(miss_seeds):
+                w, status = self.solve_from(p_goal, R_goal, self.seed(p_goal, rng), orientation_held=True)
+                pose = self.verify(p_goal, R_goal, w[:3], w[3:], status)
+                if (pose.orientation_error < ORI_TOL and pose.manipulability >= self.threshold
+                        and (not self.collision or not pose.contacts)
+                        and (at_orientation is None or pose.position_error_m < at_orientation.position_error_m)):
+                    at_orientation = pose
         return ReachResult(self.variant, [float(v) for v in p_goal], [float(v) for v in zyx_rad], self.collision,
-                           self.inflation_m, n, len(hits), bool(hits), best, closest,
+                           self.inflation_m, n, len(hits), bool(hits), best, closest, at_orientation,
                            [o.name for o in self.obstacles])
 
 
@@ -367,9 +388,10 @@ def _verdict(r: ReachResult) -> str:
         return f"reachable, {r.hits}/{r.seeds} seeds: {_fmt_pose(r.best)}"
     if r.closest is None:
         return f"NOT reachable, {r.seeds} seeds, no seed ended feasible"
-    c = r.closest
+    c, o = r.closest, r.closest_at_orientation
+    held = f"; at the goal's orientation {1e3 * o.position_error_m:.1f} mm: {_fmt_pose(o)}" if o else ""
     return (f"NOT reachable, {r.seeds} seeds; closest {1e3 * c.position_error_m:.1f} mm / E^theta "
-            f"{c.orientation_error:.2e}: {_fmt_pose(c)}")
+            f"{c.orientation_error:.2e}: {_fmt_pose(c)}{held}")
 
 
 def markdown_table(rows: Sequence[tuple[int | str, ReachResult]], kinematic: dict | None = None) -> str:
@@ -382,8 +404,10 @@ def markdown_table(rows: Sequence[tuple[int | str, ReachResult]], kinematic: dic
         if r.found:
             cell = _fmt_pose(r.best)
         elif r.closest is not None:
-            c = r.closest
+            c, o = r.closest, r.closest_at_orientation
             cell = f"miss {1e3 * c.position_error_m:.1f} mm / E^theta {c.orientation_error:.1e}: {_fmt_pose(c)}"
+            if o is not None:
+                cell += f"; at the goal's orientation {1e3 * o.position_error_m:.1f} mm: {_fmt_pose(o)}"
         else:
             cell = "no feasible optimum"
         row = [str(sid), r.variant, "yes" if r.found else "**no**", f"{r.hits}/{r.seeds}"]
