@@ -100,6 +100,11 @@ def test_judge_against_goal_measures_the_goal_not_the_logs_reference():
 def test_three_goals_of_the_set_converge_through_the_stack(tmp_path):
     from mmpc.tools.bench_goals import run_goals
 
+    from mmpc.nmpc.config import NmpcConfig
+
+    # the OCP's collision constraints (issue 13's contract: NmpcConfig.collision_avoidance, on by default);
+    # without them the planner may swing the arm through the chassis, which path_contacts reports
+    collision_rows = bool(getattr(NmpcConfig(), "collision_avoidance", False))
     gs = GoalSet.load(SHIPPED)
     results = run_goals(gs, tmp_path, limit=3)
     assert len(results) == 3
@@ -108,4 +113,7 @@ def test_three_goals_of_the_set_converge_through_the_stack(tmp_path):
         assert r.converged, r.why()
         assert r.final_position_error_m < 1e-3 and r.final_orientation_error < 1e-5
         assert r.violations == 0, r.violations_detail
+        assert r.contact_samples is not None and r.planner is not None and r.planner.solves > 0
+        if collision_rows:  # the OCP keeps the arm off the chassis (issue 13): no contact on the way either
+            assert r.contact_samples == 0, r.deepest_contact
     assert (tmp_path / "goals.md").read_text().count("| yes |") == 3

@@ -37,7 +37,8 @@ from mmpc.errors import ConfigError
 from mmpc.model.pose import rot_zyx
 from mmpc.tools.report import ORI_TOL, POS_TOL_M
 
-__all__ = ["judge_against_goal", "PlannerRecord", "planner_record", "GoalRun", "goal_sets", "run_goals", "table_text"]
+__all__ = ["judge_against_goal", "path_contacts", "PlannerRecord", "planner_record", "GoalRun", "goal_sets", "judge_log",
+           "run_goals", "table_text"]
 
 DEFAULT_OUT = Path("runs/goals")
 
@@ -90,6 +91,50 @@ def planner_record(mcap_path: str | Path) -> PlannerRecord:
     return rec
 
 
+def path_contacts(mcap_path: str | Path, variant: str = "paper", every_s: float = 0.1) -> tuple[int, int, str]:
+    """Contacts along a run with the exact shapes, from the log alone: the plant's ground-truth
+    base pose and joint states, every ``every_s`` of stamp time, put into a standalone
+    ``ContactChecker`` (independent of whether the plant's monitor counts contacts).
+    (samples checked, samples in contact, the deepest contact seen or "")."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from mmpc.model.robot import cached_robot
+    from mmpc.msgs import topics
+    from mmpc.plant.contacts import ContactChecker
+
+    names = cached_robot(variant).arm_joint_names
+    t_base, t_joint = topics.topic("ground_truth/base_pose").ros_name, topics.topic("joint_states").ros_name
+    base, checked, touching, deepest, next_t = None, 0, 0, None, -math.inf
+    checker = ContactChecker.standalone(variant)
+    try:
+        with open(mcap_path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _, channel, _, msg in reader.iter_decoded_messages(topics=[t_base, t_joint]):
+                if channel.topic == t_base:
+                    o = msg.pose.orientation
+                    yaw = math.atan2(2 * (o.w * o.z + o.x * o.y), 1 - 2 * (o.y * o.y + o.z * o.z))
+                    base = (msg.pose.position.x, msg.pose.position.y, yaw)
+                    continue
+                t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+                if base is None or t < next_t:
+                    continue
+                pos = dict(zip(msg.name, msg.position))
+                if not all(n in pos for n in names):
+                    continue
+                next_t = t + every_s
+                checker.set_configuration([pos[n] for n in names], base_pose=base)
+                found = checker.contacts(tol_m=0.0)
+                checked += 1
+                if found:
+                    touching += 1
+                    if deepest is None or found[0].depth_m > deepest.depth_m:
+                        deepest = found[0]
+    finally:
+        checker.close()
+    return checked, touching, "" if deepest is None else str(deepest)
+
+
 # --------------------------------------------------------------------------- the runs
 @dataclass
 class GoalRun:
@@ -109,6 +154,8 @@ class GoalRun:
     final_orientation_error: float | None = None
     violations: int | None = None
     violations_detail: dict | None = None
+    contact_samples: int | None = None  # samples (10 Hz) of the run with a contact, exact shapes (path_contacts)
+    deepest_contact: str = ""
     planner: PlannerRecord | None = None
     events: list[str] = field(default_factory=list)   # the planner's notable events (stuck, goal_rejected, ...)
     error: str | None = None
@@ -145,15 +192,45 @@ def goal_sets(goal, variant: str) -> list[str]:
 _NOTABLE = ("stuck", "unreachable", "goal_rejected", "gave_up", "converged", "recovery")
 
 
+def judge_log(g, mcap: Path, variant: str, *, stop: str = "", exit_code: int | None = None,
+              wall_s: float | None = None, error: str | None = None, pos_tol_m: float = POS_TOL_M,
+              ori_tol: float = ORI_TOL) -> GoalRun:
+    """One goal's verdict from its run's log (against the goal; see the module doc)."""
+    from mmpc.tools import report
+    from mmpc.tools.scenarios import read_events
+
+    gr = GoalRun(g.id, g.start_scenario, list(g.p_world_m), list(g.zyx_rad), str(mcap), stop, exit_code, wall_s,
+                 error=error)
+    if error is not None or not Path(mcap).is_file():
+        gr.error = error or f"{mcap}: no log"
+        return gr
+    try:
+        s = judge_against_goal(report.load_run(mcap), g.p_world_m, rot_zyx(*g.zyx_rad), pos_tol_m, ori_tol)
+        gr.converged, gr.settling_time_s = s.converged, s.settling_time_s
+        gr.final_position_error_m, gr.final_orientation_error = s.final_position_error_m, s.final_orientation_error
+        gr.violations, gr.violations_detail = s.constraint_violations, _nonzero(s.violations_detail)
+        gr.planner = planner_record(mcap)
+        _, gr.contact_samples, gr.deepest_contact = path_contacts(mcap, variant)
+        events = read_events(Path(mcap))
+        gr.events = [e for e in events if e.split(" ", 1)[0] in _NOTABLE]
+        if not gr.stop:
+            from mmpc.tools.scenarios import _stop_reason
+
+            gr.stop = _stop_reason(events, exit_code)
+    except Exception as exc:  # noqa: BLE001 - a cut log still gets a row
+        gr.error = f"{mcap}: {exc}"
+    return gr
+
+
 def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None = None,
               time_limit_s: float = 180.0, extra_sets: list[str] = (), pos_tol_m: float = POS_TOL_M,
-              ori_tol: float = ORI_TOL, progress=None) -> list[GoalRun]:
-    """Run the goals one after the other (``--jobs 1``: one stack at a time on a shared machine)."""
+              ori_tol: float = ORI_TOL, progress=None, from_logs: bool = False) -> list[GoalRun]:
+    """Run the goals one after the other (``--jobs 1``: one stack at a time on a shared machine);
+    ``from_logs``: run nothing, judge the logs an earlier run left in ``out`` (goal_<id>.mcap)."""
     from mmpc import config
     from mmpc.runtime.launch_file import load_launch_file
     from mmpc.runtime.processes import free_port
-    from mmpc.tools import report
-    from mmpc.tools.scenarios import RunRequest, _overrides, check_shared_settings, read_events, run_one, scenario_file
+    from mmpc.tools.scenarios import RunRequest, _overrides, check_shared_settings, run_one, scenario_file
 
     goals = goal_set.goals[:limit] if limit else goal_set.goals
     out.mkdir(parents=True, exist_ok=True)
@@ -161,6 +238,10 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None
     for g in goals:  # every run is validated before the first starts
         req = RunRequest(f"goal_{g.id}", scenario_file(g.start_scenario))
         extra = goal_sets(g, goal_set.variant) + list(extra_sets)
+        if from_logs:
+            if (out / f"{req.name}.mcap").is_file():
+                planned.append((g, req, None, extra))
+            continue
         sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
                           port=0, extra=extra)
         plan = load_launch_file(req.launch_file, overrides=config.parse_set(sets))
@@ -170,26 +251,20 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None
     results = []
     for k, (g, req, plan, extra) in enumerate(planned, 1):
         say(f"[{k}/{len(planned)}] goal {g.id} from scenario {g.start_scenario} ... ", end="")
-        sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
-                          port=free_port(), extra=extra)
-        r = run_one(req, plan, sets, out, pos_tol_m, ori_tol)
-        gr = GoalRun(g.id, g.start_scenario, list(g.p_world_m), list(g.zyx_rad), r.mcap, r.stop, r.exit_code, r.wall_s,
-                     error=r.error)
-        if r.summary is not None:
-            try:
-                s = judge_against_goal(report.load_run(r.mcap), g.p_world_m, rot_zyx(*g.zyx_rad), pos_tol_m, ori_tol)
-                gr.converged, gr.settling_time_s = s.converged, s.settling_time_s
-                gr.final_position_error_m, gr.final_orientation_error = s.final_position_error_m, s.final_orientation_error
-                gr.violations, gr.violations_detail = s.constraint_violations, _nonzero(s.violations_detail)
-                gr.planner = planner_record(r.mcap)
-                gr.events = [e for e in read_events(Path(r.mcap)) if e.split(" ", 1)[0] in _NOTABLE]
-            except Exception as exc:  # noqa: BLE001 - a cut log still gets a row
-                gr.error = f"{r.mcap}: {exc}"
+        if from_logs:
+            gr = judge_log(g, out / f"{req.name}.mcap", goal_set.variant, pos_tol_m=pos_tol_m, ori_tol=ori_tol)
+        else:
+            sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
+                              port=free_port(), extra=extra)
+            r = run_one(req, plan, sets, out, pos_tol_m, ori_tol)
+            gr = judge_log(g, Path(r.mcap), goal_set.variant, stop=r.stop, exit_code=r.exit_code, wall_s=r.wall_s,
+                           error=r.error if r.summary is None else None, pos_tol_m=pos_tol_m, ori_tol=ori_tol)
         results.append(gr)
         say(("converged" if gr.converged else "NOT converged") + f" ({gr.stop}), e_p {_mm(gr.final_position_error_m)} mm, "
-            f"E^theta {_num(gr.final_orientation_error, '.1e')}, violations {gr.violations}; {_num(gr.wall_s, '.0f')} s wall")
+            f"E^theta {_num(gr.final_orientation_error, '.1e')}, violations {gr.violations}, contact samples "
+            f"{gr.contact_samples}; {_num(gr.wall_s, '.0f')} s wall")
         _write_tables(out, results, goal_set)  # after every run: a stopped benchmark keeps what it measured
-        if r.stop == "interrupted":
+        if gr.stop == "interrupted":
             break
     _write_tables(out, results, goal_set)
     return results
@@ -220,7 +295,7 @@ def _mm(x) -> str:
 def table_text(results: list[GoalRun], goal_set=None) -> str:
     """One row a goal, the rate, and one line per goal that did not converge."""
     head = ["goal", "start", "p_world_m", "zyx_rad", "converged", "settling s", "final e_p mm", "final E^theta",
-            "violations", "failed solves", "run ended"]
+            "violations", "contacts", "failed solves", "run ended"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         p = r.planner
@@ -229,13 +304,18 @@ def table_text(results: list[GoalRun], goal_set=None) -> str:
             "[" + ", ".join(f"{v:.2f}" for v in r.zyx_rad) + "]", "yes" if r.converged else "**no**",
             _num(r.settling_time_s, ".1f"), _mm(r.final_position_error_m), _num(r.final_orientation_error, ".1e"),
             "n/a" if r.violations is None else str(r.violations),
+            "n/a" if r.contact_samples is None else (f"{r.contact_samples} ({r.deepest_contact})" if r.contact_samples
+                                                     else "0"),
             "n/a" if p is None else f"{p.failed}/{p.solves}", r.stop]) + " |")
     n, ok = len(results), sum(r.converged for r in results)
-    clean = sum(r.converged and r.violations == 0 for r in results)
+    clean = sum(r.converged and r.violations == 0 and r.contact_samples == 0 for r in results)
+    touched = sum(bool(r.contact_samples) for r in results)
     src = f" of {goal_set.path}" if goal_set is not None and goal_set.path else ""
     lines += ["", f"{ok} of {n} goals{src} converged ({100.0 * ok / max(n, 1):.1f} %), {clean} of them with 0 "
-              f"violations at the plant: the plant's true end-effector error within {POS_TOL_M * 1e3:g} mm and "
-              f"E^theta {ORI_TOL:g} of the goal at the end of the run (judged against the goal, not Table 1)."]
+              f"violations at the plant and no contact: the plant's true end-effector error within {POS_TOL_M * 1e3:g} mm "
+              f"and E^theta {ORI_TOL:g} of the goal at the end of the run (judged against the goal, not Table 1). "
+              f"Contacts: samples of the run (10 Hz, the plant's ground truth put into the exact shapes, "
+              f"mmpc.tools.bench_goals.path_contacts) with two bodies overlapping; {touched} of {n} runs touched."]
     for r in results:
         if not r.converged:
             lines.append(f"- goal {r.goal_id} (from scenario {r.start_scenario}): {r.why()}")
@@ -252,6 +332,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit-s", type=float, default=180.0, help="simulated time limit a run (default 180)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra launch override (repeatable)")
     parser.add_argument("--json", action="store_true", help="the results as JSON on stdout")
+    parser.add_argument("--from-logs", action="store_true", help="run nothing: judge the logs already in --out")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -264,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
     goal_set = GoalSet.load(args.file)
     t0 = time.monotonic()
     results = run_goals(goal_set, args.out, limit=args.limit, seed=args.seed, time_limit_s=args.time_limit_s,
-                        extra_sets=args.set, progress=sys.stderr if args.json else sys.stdout)
+                        extra_sets=args.set, progress=sys.stderr if args.json else sys.stdout, from_logs=args.from_logs)
     if args.json:
         print((args.out / "goals.json").read_text(), end="")
     else:

@@ -128,6 +128,14 @@ class ReachResult:
     def as_dict(self) -> dict:
         return asdict(self)
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReachResult":
+        d = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        for k in ("best", "closest", "closest_at_orientation"):
+            if d.get(k) is not None:
+                d[k] = ReachPose(**d[k])
+        return cls(**d)
+
 
 # --------------------------------------------------------------------------- the NLP
 class ReachabilityStudy:
@@ -403,11 +411,14 @@ def markdown_table(rows: Sequence[tuple[int | str, ReachResult]], kinematic: dic
     for sid, r in rows:
         if r.found:
             cell = _fmt_pose(r.best)
-        elif r.closest is not None:
+        elif r.closest is not None:   # the miss in numbers (the poses are in the JSON)
             c, o = r.closest, r.closest_at_orientation
-            cell = f"miss {1e3 * c.position_error_m:.1f} mm / E^theta {c.orientation_error:.1e}: {_fmt_pose(c)}"
+            cell = f"closest miss {1e3 * c.position_error_m:.1f} mm / E^theta {c.orientation_error:.1e}"
             if o is not None:
-                cell += f"; at the goal's orientation {1e3 * o.position_error_m:.1f} mm: {_fmt_pose(o)}"
+                cell += f"; {1e3 * o.position_error_m:.1f} mm at the goal's orientation"
+            notes = [f"q{', q'.join(map(str, c.at_limits))} at their limits"] if c.at_limits else []
+            notes.append(f"{1e3 * c.min_clearance_m:.0f} mm from {c.closest_pair}")
+            cell += f" ({'; '.join(notes)})"
         else:
             cell = "no feasible optimum"
         row = [str(sid), r.variant, "yes" if r.found else "**no**", f"{r.hits}/{r.seeds}"]
@@ -452,6 +463,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--obstacles", metavar="FILE.yaml", help="a YAML file with an `obstacles:` list (world frame)")
     parser.add_argument("--json", action="store_true", help="results as JSON on stdout")
     parser.add_argument("--out", metavar="DIR", help="also write reach.md and reach.json into DIR")
+    parser.add_argument("--from-json", metavar="FILE", help="solve nothing: the table of an earlier run's reach.json")
 
 
 def _load_obstacles(path: str | None) -> tuple[Obstacle, ...]:
@@ -469,6 +481,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seeds < 1 or not (args.inflation_m > 0):
         raise ConfigError("--seeds: expected >= 1; --inflation-m: expected > 0")
+    if args.from_json:
+        doc = json.loads(open(args.from_json).read())
+        rows = [(d["goal"], ReachResult.from_dict(d)) for d in doc["rows"]]
+        kin = {(d["goal"], d["variant"]): ReachResult.from_dict(d) for d in doc["without_contact_constraints"]}
+        print(markdown_table(rows, kin or None), end="")
+        return 0
     variants = VARIANTS if args.variant == "both" else (args.variant,)
     obstacles = _load_obstacles(args.obstacles)
     collision = not args.no_collision
