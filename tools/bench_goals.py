@@ -248,11 +248,16 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None
         check_shared_settings(plan)
         planned.append((g, req, plan, extra))
     say = (lambda text, end="\n": (progress.write(text + end), progress.flush())) if progress else (lambda *a, **k: None)
+    earlier = {}  # from_logs: what the runs' own table said of the launcher (wall time, exit code)
+    if from_logs and (out / "goals.json").is_file():
+        earlier = {r["goal_id"]: r for r in json.loads((out / "goals.json").read_text()).get("runs", [])}
     results = []
     for k, (g, req, plan, extra) in enumerate(planned, 1):
         say(f"[{k}/{len(planned)}] goal {g.id} from scenario {g.start_scenario} ... ", end="")
         if from_logs:
-            gr = judge_log(g, out / f"{req.name}.mcap", goal_set.variant, pos_tol_m=pos_tol_m, ori_tol=ori_tol)
+            e = earlier.get(g.id, {})
+            gr = judge_log(g, out / f"{req.name}.mcap", goal_set.variant, stop=e.get("stop", ""),
+                           exit_code=e.get("exit_code"), wall_s=e.get("wall_s"), pos_tol_m=pos_tol_m, ori_tol=ori_tol)
         else:
             sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
                               port=free_port(), extra=extra)
