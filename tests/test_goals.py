@@ -55,15 +55,16 @@ def test_goal_files_round_trip_and_bad_ones_are_refused(tmp_path):
             GoalSet.load(bad)
 
 
-def test_the_shipped_set_holds_50_contact_free_goals_whose_stored_poses_check_out():
+@pytest.mark.parametrize("variant", ["paper", "pedestal"])
+def test_the_shipped_set_holds_50_contact_free_goals_whose_stored_poses_check_out(variant):
     from mmpc.plant.contacts import ContactChecker
 
-    gs = GoalSet.load(SHIPPED)
-    assert gs.variant == "paper" and len(gs.goals) >= 50
+    gs = GoalSet.load(goal_file(1, variant))
+    assert gs.variant == variant and len(gs.goals) >= 50
     assert all(g.contact_free for g in gs.goals)
     lo, hi = goal_box_m()
-    robot = cached_robot("paper")
-    checker = ContactChecker.standalone("paper")
+    robot = cached_robot(variant)
+    checker = ContactChecker.standalone(variant)
     try:
         for g in gs.goals:
             p = np.array(g.p_world_m)
