@@ -22,7 +22,6 @@ compare the two).
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Iterable
 
@@ -30,6 +29,7 @@ import numpy as np
 
 from mmpc.model.collision import CollisionModel, collision_model
 from mmpc.model.variants import urdf_path
+from mmpc.plant.bullet import BoundBullet
 
 __all__ = ["Contact", "ContactChecker", "FLOOR"]
 
@@ -88,7 +88,7 @@ class ContactChecker:
         import pybullet
 
         cid = pybullet.connect(pybullet.DIRECT)
-        bc = _Bound(cid)
+        bc = BoundBullet(cid)
         body = bc.loadURDF(str(urdf_path(variant, planar=True)), useFixedBase=True)
         index = {bc.getBodyInfo(body)[0].decode(): -1}
         joints = {}
@@ -183,19 +183,3 @@ def _near(box_a, box_b, margin_m: float) -> bool:
     (la, ha), (lb, hb) = box_a, box_b
     return (la[0] <= hb[0] + margin_m and lb[0] <= ha[0] + margin_m and la[1] <= hb[1] + margin_m
             and lb[1] <= ha[1] + margin_m and la[2] <= hb[2] + margin_m and lb[2] <= ha[2] + margin_m)
-
-
-class _Bound:
-    """pybullet's functions bound to one client id."""
-
-    def __init__(self, client_id: int) -> None:
-        self.client_id = client_id
-
-    def __getattr__(self, name: str):
-        import pybullet
-
-        value = getattr(pybullet, name)
-        if callable(value):
-            value = functools.partial(value, physicsClientId=self.client_id)
-        setattr(self, name, value)
-        return value

@@ -47,7 +47,6 @@ pair overlapping deeper than ``contact_tol_m`` is a ``contact`` violation in the
 """
 from __future__ import annotations
 
-import functools
 import math
 import os
 import sys
@@ -65,6 +64,7 @@ from mmpc.model.obstacles import Obstacle
 from mmpc.model.pose import rot_from_quat, rot_z
 from mmpc.model.robot import BASE_FRAME, EE_FRAME, RobotModel
 from mmpc.model.variants import urdf_path as variant_urdf_path
+from mmpc.plant.bullet import BoundBullet
 from mmpc.plant.command import Command, CommandGate
 from mmpc.plant.contacts import ContactChecker
 from mmpc.plant.monitor import ConstraintMonitor
@@ -131,23 +131,6 @@ class _TrueState:
     arm_tau: np.ndarray
 
 
-class _Bullet:
-    """pybullet's functions bound to one physics client (bound once, then cached: a step
-    makes several calls, and pybullet_utils' BulletClient re-binds on every access)."""
-
-    def __init__(self, client_id: int) -> None:
-        self.client_id, self.connected = client_id, True
-
-    def __getattr__(self, name: str):
-        import pybullet
-
-        value = getattr(pybullet, name)
-        if callable(value):
-            value = functools.partial(value, physicsClientId=self.client_id)
-        setattr(self, name, value)
-        return value
-
-
 class PlantSim:
     """The simulated robot: ``submit`` commands, ``step`` physics, read ``Outputs``."""
 
@@ -164,7 +147,7 @@ class PlantSim:
         self.params = params
         self.model = model if model is not None else RobotModel.load(params.variant)
         self._pb = pybullet
-        self._bc = _Bullet(pybullet.connect(pybullet.GUI if params.gui else pybullet.DIRECT))
+        self._bc = BoundBullet(pybullet.connect(pybullet.GUI if params.gui else pybullet.DIRECT))
         self._dt = params.physics_dt_frac_s
         self.dt_s = float(self._dt)
         self._lockstep = params.mode == "lockstep"
