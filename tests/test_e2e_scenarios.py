@@ -44,7 +44,7 @@ def test_scenario_converges(eight, scenario_id):
     # the run ended on the planner's word, not the time limit: converged, or (scenario 7) at rest
     # a hair outside the planner's own half-threshold (0.5 mm on its feedback) and given up on;
     # either way judged below at the plant against the paper's 1 mm
-    assert r.stop.startswith("converged") or (scenario_id == 7 and r.stop.startswith("gave_up")), why
+    assert r.stop.startswith("converged") or (scenario_id == 7 and r.stop.startswith("gave up")), why
 
     # the log, read independently: every topic of the stack, each with its type, each decodable
     log = read_log(r.mcap)
