@@ -31,11 +31,14 @@ from mmpc.runtime.testing import TestSession, _Process, free_port, mmpc_command
 ARM_STOPPED_RAD_S = 1e-3
 WHEEL_STOPPED_RAD_S = 1e-2
 
-#: Scenario 1's start with a goal 0.8 m ahead and 0.4 m lower: a short, real motion of base and arm.
+#: Scenario 1's start with a goal 0.8 m ahead and 0.1 m lower: a short, real motion of base and arm.
+#: (It was 0.4 m lower, z = 1.0 m with the tool up: that needs the upper arm down across the
+#: chassis, and with the arm kept off the robot's body the planner ends 79 mm short and gives up;
+#: at 1.3 m it converges in lockstep at 43 s with no contact.)
 SHORT_SCENARIO = {
     "initial_base_pose": [1.870836695541556, 0.0, 0.0],
     "initial_q": [0.0, -0.1736032339110978, 0.0, 0.457539076097063, 0.0, -0.2839358421859652, 0.0],
-    "reference_pose_zyx": [1.2, 0.3, 1.0, 0.0, 0.0, 0.0],
+    "reference_pose_zyx": [1.2, 0.3, 1.3, 0.0, 0.0, 0.0],
 }
 #: Convergence a test can wait for (the paper's 1 mm / 1e-5 takes a minute of simulated time).
 LOOSE_CONVERGENCE = {"position_threshold_m": 0.01, "orientation_threshold": 1e-3, "hold_s": 0.3}
