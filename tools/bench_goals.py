@@ -261,7 +261,7 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None
         else:
             sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
                               port=free_port(), extra=extra)
-            r = run_one(req, plan, sets, out, pos_tol_m, ori_tol)
+            (r,) = run_one(req, plan, sets, out, pos_tol_m, ori_tol)   # one robot a goal run
             gr = judge_log(g, Path(r.mcap), goal_set.variant, stop=r.stop, exit_code=r.exit_code, wall_s=r.wall_s,
                            error=r.error if r.summary is None else None, pos_tol_m=pos_tol_m, ori_tol=ori_tol)
         results.append(gr)
