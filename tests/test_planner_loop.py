@@ -29,7 +29,9 @@ def test_scenario_1_converges_through_the_multiprocess_loop(start_node, test_ses
     scenario = 1
     s = load_scenarios()[scenario]
     # the planner first: its solver is built before the plant's instant 0 (the plant waits for it)
-    start_node("planner", params={"scenario": scenario}, timing="lockstep", ready_timeout_s=900.0)
+    # the paper's OCP: scenario 1's tool-up goal is reached only through the chassis (README)
+    start_node("planner", params={"scenario": scenario, "nmpc": {"collision_avoidance": False}}, timing="lockstep",
+               ready_timeout_s=900.0)
     start_node("estimator", timing="lockstep")
     plant = start_node("plant", params={"scenario": scenario, "stop_after_s": SIM_LIMIT_S}, timing="lockstep")
     plant.expect_exit = None  # it may stop by itself at the time limit
