@@ -202,7 +202,7 @@ def test_a_command_that_makes_a_contact_is_refused(robot):
         assert r.fallback == "zero"
     else:
         assert r.status == Status.SOLVED and "scaled by" in r.status_text, r.status_text
-        fraction = float(r.status_text.split("scaled by ")[1].split()[0])
+        fraction = r.step_fraction
         np.testing.assert_allclose(r.qdot, fraction * qdot, atol=1e-12)
         assert fraction < 1.0
     # whatever was sent keeps every covering sphere out of contact at the next instant

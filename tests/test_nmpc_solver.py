@@ -225,6 +225,6 @@ def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot,
         assert r.fallback in ("shifted", "zero")
     else:
         assert r.status == Status.SOLVED and "scaled by" in r.status_text, r.status_text
-        fraction = float(r.status_text.split("scaled by ")[1].split()[0])
+        fraction = r.step_fraction
         assert fraction < 1.0 and np.allclose(r.qdot, fraction * qdot_bad)
     assert robot.manipulability(q0 + tau * r.qdot) >= min(nmpc.config.eps_manipulability, robot.manipulability(q0))

@@ -97,6 +97,7 @@ class NmpcResult:
     cold_start: bool = False
     half_turn_seed: bool = False
     converged: bool = False            # the backend reached a KKT point to its tolerance
+    step_fraction: float = 1.0         # the part of the solver's first control sent (Nmpc._safe_step)
 
     @property
     def predicted_R_world_ee(self) -> np.ndarray:
@@ -212,7 +213,7 @@ class Nmpc:
                 status, text = Status.OUTSIDE_U, f"command outside U by {violation:.3g} (relative)"
             clipped = violation > 0.0
         if status == Status.SOLVED:
-            u_cmd, status, text = self._safe_step(x_hat, measured, u_cmd, text)
+            u_cmd, fraction, status, text = self._safe_step(x_hat, measured, u_cmd, text)
         if status != Status.SOLVED:
             return self._fallback(t0, status, text, out, x_hat, measured, p_ref, R_ref, cold, seeded)
         # success: keep the solution as the warm start and as the plan for the fallback
@@ -221,7 +222,8 @@ class Nmpc:
         X, U = ocp.unpack(out.w)
         self._plan = _Plan(U.copy(), 0)
         return self._result(t0, u_cmd, "none", status, text, out.iterations, out.cost, X, U, measured, p_ref, R_ref,
-                            clipped=clipped, violation=violation, cold=cold, seeded=seeded, converged=out.converged)
+                            clipped=clipped, violation=violation, cold=cold, seeded=seeded, converged=out.converged,
+                            step_fraction=fraction)
 
     # ------------------------------------------------------------------ warm and cold starts
     def _reference_moved(self, p_ref: np.ndarray, R_ref: np.ndarray) -> bool:
@@ -294,7 +296,7 @@ class Nmpc:
     STEP_FRACTIONS = (1.0, 0.5, 0.25, 0.125, 0.0625)
 
     def _safe_step(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray,
-                   text: str) -> tuple[np.ndarray, Status, str]:
+                   text: str) -> tuple[np.ndarray, float, Status, str]:
         """The largest fraction of the command that keeps (15e) and makes no contact at the next
         instant (a backtracking line search on the first control), or the reason none does.
 
@@ -310,8 +312,8 @@ class Nmpc:
             if (hit := self._step_collides(x_hat, measured, u)) is not None:
                 why = Status.COLLISION_STEP, f"command would make a contact at the next instant ({hit})"
                 continue
-            return u, Status.SOLVED, text if alpha == 1.0 else f"{text}; first control scaled by {alpha:g} ({why[1]})"
-        return u_cmd, why[0], why[1]
+            return u, alpha, Status.SOLVED, text if alpha == 1.0 else f"{text}; first control scaled by {alpha:g} ({why[1]})"
+        return u_cmd, 0.0, why[0], why[1]
 
     def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
         """Does the command keep det(J J^T) >= singularity_check_factor * eps at the next instant?
@@ -426,7 +428,8 @@ class Nmpc:
 
     # ------------------------------------------------------------------ results
     def _result(self, t0, u_cmd, fallback, status, text, iterations, cost, X, U, measured, p_ref, R_ref, *,
-                clipped=False, violation=0.0, cold=False, seeded=False, converged=False) -> NmpcResult:
+                clipped=False, violation=0.0, cold=False, seeded=False, converged=False,
+                step_fraction=1.0) -> NmpcResult:
         p_meas, R_meas = np.asarray(measured.p_world_ee, float), measured_R(measured)
         return NmpcResult(  # the times last (keywords are evaluated in order): the whole solve() call
             u=u_cmd[0:3].copy(), qdot=u_cmd[3:10].copy(), fallback=fallback, status=int(status), status_text=text,
@@ -434,7 +437,7 @@ class Nmpc:
             backend=self.backend.name, position_error_m=float(np.linalg.norm(p_meas - p_ref)),
             orientation_error=orientation_error_metric(R_meas, R_ref), predicted_p_world_ee=X[:, 0:3].copy(),
             predicted_theta=X[:, 3:12].copy(), planned_controls=np.vstack([u_cmd, U[1:]]), clipped=clipped, u_violation=float(violation), cold_start=cold,
-            half_turn_seed=seeded, converged=converged,
+            half_turn_seed=seeded, converged=converged, step_fraction=step_fraction,
             solve_time_s=time.perf_counter() - t0[0], solve_cpu_time_s=time.process_time() - t0[1])
 
     def _zero_result(self, t0, status, text, measured, reference, iterations: int = 0, cold: bool = False,
