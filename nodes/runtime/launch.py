@@ -5,7 +5,8 @@
 The file is validated first (one-line error, exit 2). Then: the router (unless
 ``router.mode: external``), then each node as ``mmpc node`` in its own process (file order,
 honouring ``after``), every output line prefixed ``[name]``. The run ends when a required
-node ends (exit 0 if it ended with 0), ``--duration`` / ``duration_s`` passes, a node
+node ends (exit 0 if it ended with 0), ``--duration`` / ``duration_s`` passes (counted from
+when every node is up, so that start-up under load does not eat the run), a node
 publishes a ``stop_on_event`` event, or on Ctrl-C / SIGTERM. Stopping: SIGINT to every node,
 SIGTERM after ``shutdown.sigint_timeout_s``, SIGKILL after ``shutdown.sigterm_timeout_s``
 (a second Ctrl-C skips the wait), then the router.
@@ -194,6 +195,7 @@ class Launcher:
                                    restart_backoff_s=n.entry.restart_backoff_s))
         waiting_since = {n.name: time.monotonic() for n in pending}
         t_start = time.monotonic()
+        t_up: float | None = None  # when every node was up: the duration counts from there (start-up excluded)
         while self.stop_reason is None:
             # liveliness: who is up
             for sub in tokens:
@@ -244,7 +246,15 @@ class Launcher:
                 self.stop_reason = stopped[robots[0]] if len(robots) == 1 else \
                     "every robot: " + "; ".join(f"{r} {stopped[r]}" for r in robots)
                 return
-            if spec.duration_s is not None and time.monotonic() - t_start >= spec.duration_s:
+            now = time.monotonic()
+            if t_up is None and not pending and (
+                    self.session is None or all(c.name in alive or c.state == "exited" for c in nodes)):
+                t_up = now
+            # a node that never comes up cannot stretch the run: then the clock runs from the launch,
+            # with the nodes' start-up allowance (ready_timeout_s) added
+            allowance_s = max([n.entry.ready_timeout_s for n in self.plan.nodes] + [0.0])
+            t_ref = t_up if t_up is not None else t_start + allowance_s
+            if spec.duration_s is not None and now - t_ref >= spec.duration_s:
                 self.stop_reason = f"duration {spec.duration_s:g} s reached"
                 return
             time.sleep(0.02)

@@ -8,7 +8,7 @@
     timing: lockstep                # realtime | lockstep
     seed: 1
     scenario: 1                     # an id of launch_configs/scenarios/table1.yaml, or a mapping (below)
-    duration_s: 300                 # wall-clock limit of the run (mmpc launch --duration overrides)
+    duration_s: 300                 # wall-clock length of the run from when every node is up (--duration overrides)
     stop_on_event: converged        # end the run (exit 0) when a node publishes this event
     router: {mode: start, endpoint: tcp/127.0.0.1:7447}   # or mode: external (an existing router)
     shutdown: {sigint_timeout_s: 5, sigterm_timeout_s: 3}
@@ -124,7 +124,7 @@ class LaunchFile:
     seed: int = 0
     scenario: int | dict[str, Any] | None = None
     scenario_table: str | None = None  # scenario table for an id (default launch_configs/scenarios/table1.yaml)
-    duration_s: float | None = None  # wall-clock limit of the run, s
+    duration_s: float | None = None  # wall-clock length of the run, s, from when every node is up
     stop_on_event: str | list[str] | None = None  # event name(s) on `events` that end the run successfully
     router: RouterEntry = field(default_factory=RouterEntry)
     shutdown: ShutdownEntry = field(default_factory=ShutdownEntry)
