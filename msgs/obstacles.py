@@ -28,6 +28,7 @@ from typing import Any, Sequence
 
 from mmpc.errors import ConfigError, MessageError
 from mmpc.model.clearance import obstacle_set_problem
+from mmpc.model.frames import INERTIAL_FRAMES, ODOM_FRAME
 from mmpc.model.obstacles import MAX_OBSTACLES, Obstacle, parse_obstacles
 from mmpc.msgs import codec
 
@@ -37,8 +38,8 @@ __all__ = ["MARKER_TYPES", "FRAME", "ACCEPTED_FRAMES", "COLORS_RGBA", "marker_ms
 MARKER_TYPES: dict[str, int] = {"box": 1, "sphere": 2, "cylinder": 3}   # visualization_msgs/Marker CUBE, SPHERE, CYLINDER
 _KIND_OF_TYPE = {v: k for k, v in MARKER_TYPES.items()}
 _ADD, _DELETEALL = 0, 3   # Marker.ADD (= MODIFY), Marker.DELETEALL
-FRAME = "odom"
-ACCEPTED_FRAMES = ("odom", "world", "")
+FRAME = ODOM_FRAME
+ACCEPTED_FRAMES = INERTIAL_FRAMES
 #: Colours (r, g, b, a) the planner draws each kind with (translucent: the arm stays visible).
 COLORS_RGBA: dict[str, tuple[float, float, float, float]] = {
     "box": (0.85, 0.45, 0.10, 0.6), "sphere": (0.80, 0.15, 0.15, 0.6), "cylinder": (0.55, 0.35, 0.75, 0.6)}

@@ -23,6 +23,8 @@ import time
 
 import numpy as np
 
+from mmpc.model import frames
+
 __all__ = ["add_arguments", "run", "bench_core", "bench_node"]
 
 US = 1e-3  # ns -> us
@@ -62,7 +64,7 @@ def bench_core(n_samples: int) -> dict[str, dict[str, float]]:
     fused_since = False
     for kind, s in drive.events():
         if kind == "fix":
-            est.on_fix(s.stamp_ns, [s.z[0], s.z[1], 0.0], quat_from_rot(rot_z(s.z[2])), frame_id="odom")
+            est.on_fix(s.stamp_ns, [s.z[0], s.z[1], 0.0], quat_from_rot(rot_z(s.z[2])), frame_id=frames.ODOM_FRAME)
             fused_since = True
             continue
         j = by_stamp[s.stamp_ns]
@@ -154,7 +156,7 @@ def _fix_msg(stamp_ns, z, z_m):
     cov = np.zeros((6, 6))
     cov[0, 0] = cov[1, 1] = 0.01 ** 2
     cov[5, 5] = np.radians(0.5) ** 2
-    return codec.new("geometry_msgs/msg/PoseWithCovarianceStamped", header=codec.header(stamp_ns, "odom"),
+    return codec.new("geometry_msgs/msg/PoseWithCovarianceStamped", header=codec.header(stamp_ns, frames.ODOM_FRAME),
                      pose=codec.new("geometry_msgs/msg/PoseWithCovariance",
                                     pose=codec.new("geometry_msgs/msg/Pose",
                                                    position=codec.new("geometry_msgs/msg/Point",

@@ -28,6 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from mmpc.model import frames
+
 __all__ = ["add_arguments", "run", "bench_core", "bench_receive", "bench_node"]
 
 
@@ -40,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _command_payload() -> bytes:
     from mmpc.msgs import codec
 
-    msg = codec.new("mmpc_msgs/msg/Command", header=codec.header(1_700_000_000_000_000_000, "base_link"),
+    msg = codec.new("mmpc_msgs/msg/Command", header=codec.header(1_700_000_000_000_000_000, frames.BASE_FRAME),
                     state_stamp=codec.ns_to_time(1_700_000_000_000_000_000),
                     base_twist=[0.05, -0.02, 0.1], joint_velocities=[0.1, -0.2, 0.3, -0.4, 0.5, -0.1, 0.2])
     return codec.encode(msg)

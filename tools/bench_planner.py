@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mmpc.model import frames
+
 __all__ = ["add_arguments", "run", "bench_latency"]
 
 
@@ -81,7 +83,7 @@ def _state_msg(robot, stamp_ns: int, base_pose, q):
     from mmpc.msgs import codec
 
     p, R = robot.fk_world_ee(base_pose, q)
-    return codec.new("mmpc_msgs/msg/RobotState", header=codec.header(stamp_ns, "odom"),
+    return codec.new("mmpc_msgs/msg/RobotState", header=codec.header(stamp_ns, frames.ODOM_FRAME),
                      base_pose=np.asarray(base_pose, float), base_covariance=np.zeros(9), q=np.asarray(q, float),
                      qdot=np.zeros(7), p_world_ee=p, theta_world_ee=vec9(R))
 
@@ -133,7 +135,7 @@ def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = N
                 u, qdot = np.zeros(3), np.zeros(7)
                 published: dict[int, int] = {}  # snapshot stamp -> its publication (source timestamp), ns
                 solve_by_stamp: dict[int, tuple[float, int]] = {}
-                ping = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, "base_link"))
+                ping = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, frames.BASE_FRAME))
                 answered = 0  # commands received
                 ticks_since_cmd = 0  # snapshots sent since the last command arrived
                 t_tick = time.monotonic()

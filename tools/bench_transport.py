@@ -30,6 +30,8 @@ import timeit
 
 import numpy as np
 
+from mmpc.model import frames
+
 __all__ = ["add_arguments", "run", "bench_codec", "bench_round_trip", "bench_throughput"]
 
 WORK_AFTER_PUT_S = 0.002  # the Python work the raw echo does after its put in measurement 4
@@ -87,7 +89,7 @@ def _ping_pong(session, n: int, warmup: int, gap_s: float = 0.0) -> list[int]:
     from mmpc.msgs import codec
 
     session.subscribe("bench/pong")
-    msg = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, "base_link"))
+    msg = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, frames.BASE_FRAME))
     rtts = []
     for i in range(warmup + n):
         msg.header.stamp = codec.ns_to_time(time.time_ns())
@@ -150,7 +152,7 @@ def bench_throughput(n: int, wake: bool = True) -> dict[str, float]:
             try:
                 node.wait_ready(session)
                 session.subscribe("events")
-                msg = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, "base_link"))
+                msg = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, frames.BASE_FRAME))
                 out = session.outbox("bench/ping")
                 t0 = time.perf_counter()
                 for i in range(n):

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mmpc.model import frames
 from mmpc.errors import ConfigError
 from mmpc.model.pose import quat_from_rot, rot_from_quat, rot_zyx
 from mmpc.model.scenarios import parse_number
@@ -57,7 +58,7 @@ def _number(text: str, where: str) -> float:
     return x
 
 
-def parse_goal(values: list[str], quat: list[str] | None = None, frame_id: str = "odom") -> GoalRequest:
+def parse_goal(values: list[str], quat: list[str] | None = None, frame_id: str = frames.ODOM_FRAME) -> GoalRequest:
     """``X Y Z A B C`` (Table 1's Z-Y-X angles) or ``X Y Z`` with ``quat`` = x y z w (normalised)."""
     want = 3 if quat is not None else 6
     if len(values) != want:
@@ -135,7 +136,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("pose", nargs="*", metavar="X Y Z [A B C]",
                         help="position in the frame (m) and Table 1's Z-Y-X angles (rad; pi/2 works)")
     parser.add_argument("--quat", nargs=4, metavar=("QX", "QY", "QZ", "QW"), help="orientation as a quaternion")
-    parser.add_argument("--frame", default="odom", help="the pose's frame_id (default odom)")
+    parser.add_argument("--frame", default=frames.ODOM_FRAME, help="the pose's frame_id (default odom)")
     parser.add_argument("--robot", default=topics.DEFAULT_ROBOT, help=f"robot name (default {topics.DEFAULT_ROBOT})")
     parser.add_argument("--connect", action="append", metavar="ENDPOINT",
                         help="zenoh endpoint of the router to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")

@@ -72,8 +72,11 @@ import numpy as np
 
 from mmpc.errors import MmpcError
 from mmpc.logger.recorder import META_LOSS, META_RUN, META_URDF
-from mmpc.model.pose import orientation_error_metric, rot_from_quat, rot_zyx
+from mmpc.model.metrics import (ORIENTATION_THRESHOLD, POSITION_THRESHOLD_M, orientation_error, settling_time_s,
+                                within_thresholds)
+from mmpc.model.pose import rot_zyx
 from mmpc.msgs import topics
+from mmpc.msgs.convert import pose_from_msg
 from mmpc.planner.progress import HELD_STATUS  # light: not the NMPC
 
 TOPIC_EE = topics.topic("ground_truth/ee_pose").ros_name
@@ -86,8 +89,8 @@ TOPIC_DIAG = topics.topic("diagnostics").ros_name
 TOPIC_EVENTS = topics.topic("events").ros_name
 PLANT_CONSTRAINTS_STATUS = ": constraints"  # status name suffix of mmpc.plant.node's constraint report
 
-POS_TOL_M = 1e-3  # the paper's convergence thresholds (Table 1 runs), on the plant's ground truth
-ORI_TOL = 1e-5  # E^theta, eq. (16), dimensionless (about 0.18 degrees)
+POS_TOL_M = POSITION_THRESHOLD_M  # the paper's convergence thresholds (mmpc.model.metrics), on the plant's ground truth
+ORI_TOL = ORIENTATION_THRESHOLD  # E^theta, eq. (16)
 LIMIT_TOL = 1e-3  # rad (position) and rad/s (speed) beyond a URDF limit before it counts
 
 
@@ -121,11 +124,6 @@ def joint_limits_from_urdf(text: str) -> dict[str, JointLimits]:
 
 def _stamp_s(header) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
-
-
-def _pose(msg) -> tuple[np.ndarray, np.ndarray]:
-    p, q = msg.pose.position, msg.pose.orientation
-    return np.array([p.x, p.y, p.z]), rot_from_quat([q.x, q.y, q.z, q.w])
 
 
 @dataclass(frozen=True)
@@ -196,7 +194,7 @@ class RunLog:
     @property
     def orientation_error(self) -> np.ndarray:
         """E^theta per sample, eq. (16)."""
-        return np.array([orientation_error_metric(R, Rr) if np.isfinite(Rr).all() else np.nan
+        return np.array([orientation_error(R, Rr) if np.isfinite(Rr).all() else np.nan
                          for R, Rr in zip(self.R_world_ee, self.R_ref)])
 
 
@@ -249,14 +247,14 @@ def load_run(path: str | Path, name: str | None = None, robot: str | None = None
             raise ReportError(f"{path}: cannot read the MCAP file ({exc}); try `mmpc recover {path}`") from None
     for _, channel, _, msg in messages:  # in log-time (arrival) order
         if channel.topic == T_REF:
-            ref, ref_seen = _pose(msg), True
+            ref, ref_seen = pose_from_msg(msg.pose), True
         elif channel.topic == T_GOAL:
-            new = _pose(msg)
+            new = pose_from_msg(msg.pose)
             if goal is None or not (np.allclose(new[0], goal[0], atol=1e-12) and np.allclose(new[1], goal[1], atol=1e-12)):
                 n_goals += 1  # the same pose again (a restarted planner's announcement) is no new goal
             goal = new
         elif channel.topic == T_EE:
-            p, R = _pose(msg)
+            p, R = pose_from_msg(msg.pose)
             ee_t.append(_stamp_s(msg.header))
             ee_p.append(p)
             ee_R.append(R)
@@ -445,20 +443,12 @@ class RunSummary:
     goals: list[dict] = field(default_factory=list)  # one GoalSummary (as a dict) a goal pursued
 
 
-def settling_time(t_s: np.ndarray, within: np.ndarray) -> float | None:
-    """First time after which ``within`` stays true to the end; None if the last sample is out."""
-    if not len(within) or not within[-1]:
-        return None
-    outside = np.flatnonzero(~within)
-    return float(t_s[0] if not len(outside) else t_s[outside[-1] + 1])
-
-
 def summarize_goals(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL) -> list[GoalSummary]:
     """Each goal of the run on its own samples (one goal: the whole run)."""
     from mmpc.model.pose import zyx_from_rot
 
     e_p, e_th = run.position_error_m, run.orientation_error
-    within = np.isfinite(e_p) & np.isfinite(e_th) & (e_p <= pos_tol_m) & (e_th <= ori_tol)
+    within = within_thresholds(e_p, e_th, pos_tol_m, ori_tol)
     idx = run.goal_index if run.goal_index is not None else np.zeros(len(run.t_s), dtype=int)
     present = sorted(set(int(i) for i in idx))
     per_events = events_per_goal(run.events, (max(present) + 1) if present else 1)
@@ -466,7 +456,7 @@ def summarize_goals(run: RunLog, pos_tol_m: float = POS_TOL_M, ori_tol: float = 
     for k in present:
         sel = np.flatnonzero(idx == k)
         start = 0.0 if k == present[0] else float(run.t_s[sel[0]])
-        t_settle = settling_time(run.t_s[sel], within[sel])
+        t_settle = settling_time_s(run.t_s[sel], within[sel])
         outcome, detail = planner_outcome(per_events[k]) if k < len(per_events) else (None, "")
         last = sel[-1]
         out.append(GoalSummary(
@@ -533,7 +523,7 @@ def markdown_table(rows: list[RunSummary], pos_tol_m: float, ori_tol: float) -> 
                           _fmt(g["final_orientation_error"], ".2e"), g["outcome"]] + [""] * (len(head) - 6)
                 lines.append("| " + " | ".join(gcells) + " |")
     lines += ["", "A run with several goals: its row is the goal in force at the end (settling from that goal's "
-              "start), one row a goal beneath it. ", f"Converged: within |e_p| <= {pos_tol_m} m and E^theta <= {ori_tol} at the end; settling: "
+              "start), one row a goal beneath it. ", f"Converged: within |e_p| < {pos_tol_m} m and E^theta < {ori_tol} at the end; settling: "
               "the first time after which every sample stays within both. Violations: the plant's count of "
               "entries into violation of a constraint, contacts included and shown apart (from its diagnostics; "
               f"marked * when taken instead from joint_states beyond a URDF limit by more than {LIMIT_TOL}: "

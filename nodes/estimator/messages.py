@@ -14,17 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from mmpc.estimator.core import EstimatorSnapshot
-from mmpc.model.pose import quat_from_rot
 from mmpc.model.robot import RobotModel
 from mmpc.msgs import codec
+from mmpc.msgs.convert import BASE_FRAME, EE_FRAME, ODOM_FRAME, WORLD_FRAME, pose, quaternion, vector3
 
 __all__ = ["ODOM_FRAME", "WORLD_FRAME", "BASE_FRAME", "EE_FRAME", "JointTree", "odometry", "ee_pose",
            "robot_state", "tf_dynamic", "tf_static", "joint_state_fields", "fix_fields", "cov6_from_cov3"]
 
-ODOM_FRAME = "odom"
-WORLD_FRAME = "world"
-BASE_FRAME = "base_link"
-EE_FRAME = "ee_link"
 _COV_INDEX = (0, 1, 5)  # x, y, yaw rows/cols of a ROS 6x6 covariance (x, y, z, rot x, rot y, rot z)
 
 
@@ -38,12 +34,6 @@ def cov6_from_cov3(P: np.ndarray) -> np.ndarray:
 
 # The rosbags classes, built directly on the hot path (codec.new walks the type definition
 # on every call: ~40 us a message against ~2 us; a /tf message has 12 transforms).
-_Time = codec.msg_class("builtin_interfaces/msg/Time")
-_Header = codec.msg_class("std_msgs/msg/Header")
-_Point = codec.msg_class("geometry_msgs/msg/Point")
-_Vector3 = codec.msg_class("geometry_msgs/msg/Vector3")
-_Quaternion = codec.msg_class("geometry_msgs/msg/Quaternion")
-_Pose = codec.msg_class("geometry_msgs/msg/Pose")
 _PoseStamped = codec.msg_class("geometry_msgs/msg/PoseStamped")
 _PoseWithCovariance = codec.msg_class("geometry_msgs/msg/PoseWithCovariance")
 _Twist = codec.msg_class("geometry_msgs/msg/Twist")
@@ -55,24 +45,9 @@ _TFMessage = codec.msg_class("tf2_msgs/msg/TFMessage")
 _RobotState = codec.msg_class("mmpc_msgs/msg/RobotState")
 
 
-def _header(stamp_ns: int, frame_id: str):
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    return _Header(stamp=_Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
-
-
-def _quaternion(R: np.ndarray):
-    q = quat_from_rot(R)
-    return _Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
-
-
-def _pose(p: np.ndarray, R: np.ndarray):
-    return _Pose(position=_Point(x=float(p[0]), y=float(p[1]), z=float(p[2])), orientation=_quaternion(R))
-
-
 def _transform(header, child: str, p: np.ndarray, R: np.ndarray):
     return _TransformStamped(header=header, child_frame_id=child,
-                             transform=_Transform(translation=_Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                                                  rotation=_quaternion(R)))
+                             transform=_Transform(translation=vector3(p), rotation=quaternion(R)))
 
 
 def _rot_z(yaw: float) -> np.ndarray:
@@ -85,23 +60,22 @@ def odometry(snap: EstimatorSnapshot, base_height_m: float):
     x, y, yaw = snap.base_pose
     u = snap.base_twist
     return _Odometry(
-        header=_header(snap.stamp_ns, ODOM_FRAME), child_frame_id=BASE_FRAME,
-        pose=_PoseWithCovariance(pose=_pose(np.array([x, y, base_height_m]), _rot_z(yaw)),
+        header=codec.header(snap.stamp_ns, ODOM_FRAME), child_frame_id=BASE_FRAME,
+        pose=_PoseWithCovariance(pose=pose(np.array([x, y, base_height_m]), _rot_z(yaw)),
                                  covariance=cov6_from_cov3(snap.base_covariance)),
-        twist=_TwistWithCovariance(twist=_Twist(linear=_Vector3(x=float(u[0]), y=float(u[1]), z=0.0),
-                                                angular=_Vector3(x=0.0, y=0.0, z=float(u[2]))),
+        twist=_TwistWithCovariance(twist=_Twist(linear=vector3((u[0], u[1], 0.0)), angular=vector3((0.0, 0.0, u[2]))),
                                    covariance=cov6_from_cov3(snap.base_twist_covariance)))
 
 
 def ee_pose(snap: EstimatorSnapshot):
     """geometry_msgs/PoseStamped: ee_link in odom."""
-    return _PoseStamped(header=_header(snap.stamp_ns, ODOM_FRAME), pose=_pose(snap.p_world_ee, snap.R_world_ee))
+    return _PoseStamped(header=codec.header(snap.stamp_ns, ODOM_FRAME), pose=pose(snap.p_world_ee, snap.R_world_ee))
 
 
 def robot_state(snap: EstimatorSnapshot):
     """mmpc_msgs/RobotState: the planner's snapshot (header.stamp = the joint state's stamp)."""
     f = np.ascontiguousarray
-    return _RobotState(header=_header(snap.stamp_ns, ODOM_FRAME), base_pose=f(snap.base_pose, dtype=np.float64),
+    return _RobotState(header=codec.header(snap.stamp_ns, ODOM_FRAME), base_pose=f(snap.base_pose, dtype=np.float64),
                        base_covariance=f(snap.base_covariance.reshape(9), dtype=np.float64),
                        q=f(snap.q, dtype=np.float64), qdot=f(snap.qdot, dtype=np.float64),
                        p_world_ee=f(snap.p_world_ee, dtype=np.float64),
@@ -137,22 +111,22 @@ def tf_dynamic(snap: EstimatorSnapshot, tree: JointTree):
     """tf2_msgs/TFMessage: odom -> base_link, and parent -> child of every movable joint."""
     model = tree.model
     x, y, yaw = snap.base_pose
-    transforms = [_transform(_header(snap.stamp_ns, ODOM_FRAME), BASE_FRAME,
+    transforms = [_transform(codec.header(snap.stamp_ns, ODOM_FRAME), BASE_FRAME,
                              np.array([x, y, model.base_height_m]), _rot_z(yaw))]
     poses = model.link_poses_base(snap.q, snap.wheel_angle_rad)
     for j in tree.movable:
         p, R = tree.relative(poses, j.parent, j.child)
-        transforms.append(_transform(_header(snap.stamp_ns, j.parent), j.child, p, R))
+        transforms.append(_transform(codec.header(snap.stamp_ns, j.parent), j.child, p, R))
     return _TFMessage(transforms=transforms)
 
 
 def tf_static(tree: JointTree, stamp_ns: int = 0):
     """tf2_msgs/TFMessage: world -> odom (identity) and parent -> child of every fixed joint."""
     poses = tree.model.link_poses_base(np.zeros(7))
-    transforms = [_transform(_header(stamp_ns, WORLD_FRAME), ODOM_FRAME, np.zeros(3), np.eye(3))]
+    transforms = [_transform(codec.header(stamp_ns, WORLD_FRAME), ODOM_FRAME, np.zeros(3), np.eye(3))]
     for j in tree.fixed:
         p, R = tree.relative(poses, j.parent, j.child)
-        transforms.append(_transform(_header(stamp_ns, j.parent), j.child, p, R))
+        transforms.append(_transform(codec.header(stamp_ns, j.parent), j.child, p, R))
     return _TFMessage(transforms=transforms)
 
 

@@ -25,14 +25,13 @@ import numpy as np
 import pinocchio as pin
 
 from mmpc.errors import ModelError
+from mmpc.model.frames import BASE_FRAME, EE_FRAME
 from mmpc.model.mecanum import WHEEL_ORDER, wheel_map
 from mmpc.model.pose import rot_z
 from mmpc.model.variants import DEFAULT_VARIANT, check_variant, urdf_path
 
 __all__ = ["RobotModel", "base_transform", "EE_FRAME", "BASE_FRAME"]
 
-EE_FRAME = "ee_link"
-BASE_FRAME = "base_link"
 
 
 def base_transform(base_pose, base_height_m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -19,17 +19,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mmpc.model.pose import orientation_error_metric
+from mmpc.model.metrics import (ORIENTATION_THRESHOLD, POSITION_THRESHOLD_M, integrate_base_pose,
+                                orientation_error, position_error_m, settling_index, u_violation,
+                                within_thresholds)
 from mmpc.model.robot import RobotModel
 from mmpc.model.scenarios import Scenario
-from mmpc.nmpc.controller import MeasuredState, Nmpc, NmpcResult, integrate_base_pose
+from mmpc.nmpc.controller import MeasuredState, Nmpc, NmpcResult
 
 __all__ = ["KinematicPlant", "integrate_base_pose", "ClosedLoopResult", "run_scenario",
            "POSITION_THRESHOLD_M", "ORIENTATION_THRESHOLD"]
-
-POSITION_THRESHOLD_M = 1e-3
-ORIENTATION_THRESHOLD = 1e-5
-
 
 class KinematicPlant:
     """A perfect kinematic robot: the commanded speeds happen exactly."""
@@ -135,8 +133,8 @@ def run_scenario(scenario: Scenario, nmpc: Nmpc, *, t_max_s: float = 180.0, hold
 
     def measure(k: int) -> MeasuredState:
         m = plant.measure()
-        e_p = float(np.linalg.norm(m.p_world_ee - p_ref))
-        e_r = orientation_error_metric(m.R_world_ee, R_ref)
+        e_p = position_error_m(m.p_world_ee, p_ref)
+        e_r = orientation_error(m.R_world_ee, R_ref)
         rec["t"].append(k * tau)
         rec["e_p"].append(e_p)
         rec["e_r"].append(e_r)
@@ -148,7 +146,7 @@ def run_scenario(scenario: Scenario, nmpc: Nmpc, *, t_max_s: float = 180.0, hold
 
     m = measure(0)
     for k in range(n_steps):
-        inside = rec["e_p"][-1] < POSITION_THRESHOLD_M and rec["e_r"][-1] < ORIENTATION_THRESHOLD
+        inside = within_thresholds(rec["e_p"][-1], rec["e_r"][-1])
         inside_since = (inside_since if inside_since is not None else k) if inside else None
         if stop_when_settled and inside_since is not None and k - inside_since >= hold_steps:
             break
@@ -162,18 +160,15 @@ def run_scenario(scenario: Scenario, nmpc: Nmpc, *, t_max_s: float = 180.0, hold
         rec["it"].append(r.iterations)
         rec["status"].append(r.status)
         rec["fb"].append(r.fallback)
-        rec["uv"].append(max(float(np.max(np.abs(H @ r.u))) / omega_max, float(np.max(np.abs(r.qdot) / qdot_max))) - 1.0)
+        rec["uv"].append(u_violation(H, omega_max, qdot_max, r.u, r.qdot))
         plant.step(r.u, r.qdot, tau)
         m = measure(k + 1)
     # the final run of steps inside both thresholds
     e_p, e_r = np.asarray(rec["e_p"]), np.asarray(rec["e_r"])
-    inside = (e_p < POSITION_THRESHOLD_M) & (e_r < ORIENTATION_THRESHOLD)
+    first = settling_index(within_thresholds(e_p, e_r))
     settled = None
-    if inside[-1]:
-        outside = np.flatnonzero(~inside)
-        first = int(outside[-1]) + 1 if outside.size else 0
-        if len(inside) - 1 - first >= hold_steps or not stop_when_settled:
-            settled = first * tau
+    if first is not None and (len(e_p) - 1 - first >= hold_steps or not stop_when_settled):
+        settled = first * tau
     return ClosedLoopResult(
         scenario=scenario.id, backend=nmpc.backend.name, tau_s=tau, t_s=np.asarray(rec["t"]),
         position_error_m=e_p, orientation_error=e_r, p_world_ee=np.asarray(rec["p"]),

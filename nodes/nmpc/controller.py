@@ -31,6 +31,7 @@ from typing import Literal
 import numpy as np
 
 from mmpc.model.mecanum import scale_to_wheel_limit
+from mmpc.model.metrics import integrate_base_pose, u_violation
 from mmpc.model.pose import orientation_error_metric, project_so3, rotation_angle
 from mmpc.model.obstacles import Obstacle
 from mmpc.model.prediction import NU
@@ -43,21 +44,6 @@ from mmpc.nmpc.ocp import NmpcOcp
 __all__ = ["Nmpc", "MeasuredState", "Reference", "NmpcResult", "Fallback", "integrate_base_pose"]
 
 Fallback = Literal["none", "shifted", "zero"]
-
-
-def integrate_base_pose(base_pose: np.ndarray, u: np.ndarray, tau_s: float) -> np.ndarray:
-    """Base pose (x, y, yaw) after holding the body twist u = (forward, left, yaw rate) for tau_s, exactly.
-
-    p(tau) = p + int_0^tau Rz(yaw + w t) [u1, u2] dt (eq. 1 integrated, not Euler-stepped).
-    """
-    x, y, yaw = (float(v) for v in base_pose)
-    v1, v2, w = (float(v) for v in u)
-    if abs(w) < 1e-12:
-        c, s = np.cos(yaw) * tau_s, np.sin(yaw) * tau_s
-    else:
-        yaw1 = yaw + w * tau_s
-        c, s = (np.sin(yaw1) - np.sin(yaw)) / w, -(np.cos(yaw1) - np.cos(yaw)) / w
-    return np.array([x + c * v1 - s * v2, y + s * v1 + c * v2, yaw + w * tau_s])
 
 
 @dataclass(frozen=True)
@@ -266,12 +252,8 @@ class Nmpc:
         """(command clipped onto U, relative violation before clipping); None if beyond command_tol."""
         ocp = self.ocp
         u, qdot = np.array(u_full[0:3], float), np.array(u_full[3:10], float)
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(qdot))):
-            return None, float("inf")
-        wheel = float(np.max(np.abs(ocp.H @ u))) / ocp.omega_max_rad_s - 1.0
-        joint = float(np.max(np.abs(qdot) / ocp.qdot_max_rad_s)) - 1.0
-        violation = max(wheel, joint, 0.0)
-        if violation > self.config.command_tol:
+        violation = max(u_violation(ocp.H, ocp.omega_max_rad_s, ocp.qdot_max_rad_s, u, qdot), 0.0)
+        if not violation <= self.config.command_tol:  # also a non-finite command (inf)
             return None, violation
         # onto U exactly (a hair inside, so rounding in H u cannot push a wheel over)
         qdot = np.clip(qdot, -ocp.qdot_max_rad_s, ocp.qdot_max_rad_s)

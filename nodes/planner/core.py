@@ -55,7 +55,7 @@ from mmpc.model.pose import (orientation_error_metric, project_so3, rot_from_qua
 from mmpc.model.robot import RobotModel, cached_robot
 from mmpc.model.scenarios import load_scenarios, parse_number
 from mmpc.nmpc.backends import Status
-from mmpc.nmpc.closed_loop import integrate_base_pose
+from mmpc.model.metrics import integrate_base_pose
 from mmpc.nmpc.controller import Fallback, MeasuredState, Nmpc, NmpcResult
 from mmpc.planner.params import PlannerParams
 from mmpc.planner.progress import HELD_STATUS, HELD_TEXT, ProgressEvent, ProgressSample, ProgressSupervisor

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from mmpc.model.pose import quat_from_rot
 from mmpc.msgs import codec
+from mmpc.msgs.convert import BASE_FRAME, ODOM_FRAME, pose, position_of, quat_of
 from mmpc.nmpc.backends import Status
 from mmpc.planner.core import PlannerStep, StateSnapshot
 from mmpc.planner.progress import HELD_STATUS
@@ -21,14 +21,6 @@ from mmpc.planner.progress import HELD_STATUS
 __all__ = ["ODOM_FRAME", "BASE_FRAME", "FALLBACK_CODES", "snapshot_from_msg", "reference_fields",
            "goal_msg", "command_msg", "solver_stats_msg", "path_msg"]
 
-ODOM_FRAME = "odom"
-BASE_FRAME = "base_link"
-
-_Time = codec.msg_class("builtin_interfaces/msg/Time")
-_Header = codec.msg_class("std_msgs/msg/Header")
-_Point = codec.msg_class("geometry_msgs/msg/Point")
-_Quaternion = codec.msg_class("geometry_msgs/msg/Quaternion")
-_Pose = codec.msg_class("geometry_msgs/msg/Pose")
 _PoseStamped = codec.msg_class("geometry_msgs/msg/PoseStamped")
 _Path = codec.msg_class("nav_msgs/msg/Path")
 _Command = codec.msg_class("mmpc_msgs/msg/Command")
@@ -38,15 +30,6 @@ _SolverStats = codec.msg_class("mmpc_msgs/msg/SolverStats")
 NO_COST = -1.0
 #: The core's fallback names -> the wire's Command.FALLBACK_* values.
 FALLBACK_CODES = {"none": _Command.FALLBACK_NONE, "shifted": _Command.FALLBACK_SHIFTED, "zero": _Command.FALLBACK_ZERO}
-
-
-def _time(ns: int):
-    sec, nanosec = divmod(int(ns), 1_000_000_000)
-    return _Time(sec=sec, nanosec=nanosec)
-
-
-def _header(stamp_ns: int, frame_id: str):
-    return _Header(stamp=_time(stamp_ns), frame_id=frame_id)
 
 
 # --------------------------------------------------------------------------- inputs
@@ -60,10 +43,7 @@ def snapshot_from_msg(msg) -> StateSnapshot:
 
 def reference_fields(msg) -> dict:
     """PoseStamped -> keyword arguments of ``PlannerCore.set_reference``."""
-    pos, ori = msg.pose.position, msg.pose.orientation
-    return {"p_world_ee": np.array([pos.x, pos.y, pos.z], float),
-            "quat_xyzw": np.array([ori.x, ori.y, ori.z, ori.w], float),
-            "frame_id": str(msg.header.frame_id)}
+    return {"p_world_ee": position_of(msg.pose), "quat_xyzw": quat_of(msg.pose), "frame_id": str(msg.header.frame_id)}
 
 
 def goal_msg(goal, stamp_ns: int):
@@ -73,13 +53,13 @@ def goal_msg(goal, stamp_ns: int):
 
 def reference_msg(stamp_ns: int, p_world_ee, R_world_ee, frame_id: str = ODOM_FRAME):
     """A goal as PoseStamped (what a user publishes on ``reference``)."""
-    return _PoseStamped(header=_header(stamp_ns, frame_id), pose=_pose(p_world_ee, R_world_ee))
+    return _PoseStamped(header=codec.header(stamp_ns, frame_id), pose=pose(p_world_ee, R_world_ee))
 
 
 # --------------------------------------------------------------------------- outputs
 def command_msg(step: PlannerStep, stamp_ns: int):
     """The command answering ``step.state_stamp_ns`` (header in base_link, the frame of the twist)."""
-    return _Command(header=_header(stamp_ns, BASE_FRAME), state_stamp=_time(step.state_stamp_ns),
+    return _Command(header=codec.header(stamp_ns, BASE_FRAME), state_stamp=codec.ns_to_time(step.state_stamp_ns),
                     base_twist=np.asarray(step.u, float).copy(), joint_velocities=np.asarray(step.qdot, float).copy(),
                     fallback=FALLBACK_CODES[step.fallback])
 
@@ -100,18 +80,12 @@ def status_text(status: int, text: str) -> str:
 
 def solver_stats_msg(step: PlannerStep, stamp_ns: int):
     """SolverStats of the same solve, with the command's header stamp and state stamp."""
-    return _SolverStats(header=_header(stamp_ns, ""), state_stamp=_time(step.state_stamp_ns),
+    return _SolverStats(header=codec.header(stamp_ns, ""), state_stamp=codec.ns_to_time(step.state_stamp_ns),
                         backend=step.backend, status=int(step.status), status_text=status_text(step.status, step.status_text),
                         iterations=int(step.iterations), solve_time_s=float(step.solve_time_s),
                         cost=float(step.cost) if math.isfinite(step.cost) else NO_COST, position_error_m=float(step.position_error_m),
                         orientation_error=float(step.orientation_error), fallback=FALLBACK_CODES[step.fallback],
                         deadline_misses=int(step.deadline_misses), converged=bool(step.converged))
-
-
-def _pose(p, R):
-    qx, qy, qz, qw = (float(v) for v in quat_from_rot(R))
-    return _Pose(position=_Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                 orientation=_Quaternion(x=qx, y=qy, z=qz, w=qw))
 
 
 def path_msg(step: PlannerStep, stamp_ns: int, tau_ns: int):
@@ -125,5 +99,5 @@ def path_msg(step: PlannerStep, stamp_ns: int, tau_ns: int):
     poses = []
     for k, p in enumerate(P):
         R = step.R_world_ee_measured if Rs is None or k >= len(Rs) else Rs[k]
-        poses.append(_PoseStamped(header=_header(step.state_stamp_ns + k * tau_ns, ODOM_FRAME), pose=_pose(p, R)))
-    return _Path(header=_header(stamp_ns, ODOM_FRAME), poses=poses)
+        poses.append(_PoseStamped(header=codec.header(step.state_stamp_ns + k * tau_ns, ODOM_FRAME), pose=pose(p, R)))
+    return _Path(header=codec.header(stamp_ns, ODOM_FRAME), poses=poses)

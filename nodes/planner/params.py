@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mmpc.errors import ConfigError
+from mmpc.model.frames import INERTIAL_FRAMES
+from mmpc.model.metrics import ORIENTATION_THRESHOLD, POSITION_THRESHOLD_M
 from mmpc.model.obstacles import Obstacle, parse_obstacles
 from mmpc.model.variants import DEFAULT_VARIANT, check_variant
 from mmpc.nmpc.config import NmpcConfig
@@ -34,8 +36,8 @@ class GoalPose:
 class ConvergenceParams:
     """The goal counts as reached when both errors stay below their thresholds for ``hold_s``."""
 
-    position_threshold_m: float = 1e-3   # |p_world_ee - p_ref|
-    orientation_threshold: float = 1e-5  # E^theta = 3 - tr(R R_r^T), eq. (16), dimensionless
+    position_threshold_m: float = POSITION_THRESHOLD_M   # |p_world_ee - p_ref|, m (Section 4: 1 mm)
+    orientation_threshold: float = ORIENTATION_THRESHOLD  # E^theta = 3 - tr(R R_r^T), eq. (16) (1e-5)
     hold_s: float = 1.0                  # of state-stamp time (simulation time in lockstep)
 
     def __post_init__(self) -> None:
@@ -52,7 +54,7 @@ class ReferenceChecks:
 
     rotation_tolerance: float = 1e-3         # ||R^T R - I||_F above this (or det R <= 0): not a rotation
     quaternion_norm_tolerance: float = 1e-2  # | ||q|| - 1 | above this: rejected (else normalised)
-    frames: tuple[str, ...] = ("odom", "world", "")  # accepted header.frame_id (no tf lookup here)
+    frames: tuple[str, ...] = INERTIAL_FRAMES  # accepted header.frame_id (no tf lookup here)
 
     def __post_init__(self) -> None:
         for name in ("rotation_tolerance", "quaternion_norm_tolerance"):

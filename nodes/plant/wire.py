@@ -11,13 +11,12 @@ import math
 import numpy as np
 
 from mmpc.msgs import codec
+from mmpc.msgs.convert import ODOM_FRAME, pose_quat
 from mmpc.plant.command import Command
 from mmpc.plant.sensors import BaseFixSample, JointStateSample, PoseSample
 
-__all__ = ["WORLD_FRAME", "clock_msg", "joint_state_msg", "pose_msg", "fix_msg", "command_from_msg"]
+__all__ = ["ODOM_FRAME", "clock_msg", "joint_state_msg", "pose_msg", "fix_msg", "command_from_msg"]
 
-#: Frame of every pose the plant publishes: the inertial frame (``world`` = ``odom``).
-WORLD_FRAME = "odom"
 
 
 def clock_msg(t_ns: int, epoch_ns: int = 0):
@@ -29,19 +28,10 @@ def joint_state_msg(s: JointStateSample, epoch_ns: int = 0):
                      name=list(s.names), position=s.position, velocity=s.velocity, effort=s.effort)
 
 
-def _pose(p, quat_xyzw):
-    Pose = codec.msg_class("geometry_msgs/msg/Pose")
-    Point = codec.msg_class("geometry_msgs/msg/Point")
-    Quaternion = codec.msg_class("geometry_msgs/msg/Quaternion")
-    x, y, z, w = (float(v) for v in quat_xyzw)
-    return Pose(position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                orientation=Quaternion(x=x, y=y, z=z, w=w))
-
-
 def pose_msg(s: PoseSample, epoch_ns: int = 0):
     """Ground truth: geometry_msgs/PoseStamped in ``odom``."""
-    return codec.new("geometry_msgs/msg/PoseStamped", header=codec.header(epoch_ns + s.stamp_ns, WORLD_FRAME),
-                     pose=_pose(s.p_world_m, s.quat_xyzw))
+    return codec.new("geometry_msgs/msg/PoseStamped", header=codec.header(epoch_ns + s.stamp_ns, ODOM_FRAME),
+                     pose=pose_quat(s.p_world_m, s.quat_xyzw))
 
 
 def fix_msg(s: BaseFixSample, epoch_ns: int = 0):
@@ -50,8 +40,8 @@ def fix_msg(s: BaseFixSample, epoch_ns: int = 0):
     quat = (0.0, 0.0, math.sin(half), math.cos(half))
     PoseWithCovariance = codec.msg_class("geometry_msgs/msg/PoseWithCovariance")
     return codec.new("geometry_msgs/msg/PoseWithCovarianceStamped",
-                     header=codec.header(epoch_ns + s.stamp_ns, WORLD_FRAME),
-                     pose=PoseWithCovariance(pose=_pose((s.x_m, s.y_m, s.z_m), quat),
+                     header=codec.header(epoch_ns + s.stamp_ns, ODOM_FRAME),
+                     pose=PoseWithCovariance(pose=pose_quat((s.x_m, s.y_m, s.z_m), quat),
                                              covariance=np.asarray(s.covariance, float).reshape(36)))
 
 

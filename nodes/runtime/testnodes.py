@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
+from mmpc.model import frames
 from mmpc.msgs import codec
 from mmpc.runtime.node import Node
 
@@ -54,7 +55,7 @@ class Talker(Node):
             if self.index in self.skip:
                 self.out.sequence_number += 1  # the sample is "lost": its number is used up
             else:
-                msg = codec.new("mmpc_msgs/msg/Command", header=codec.header(now_ns, "base_link"),
+                msg = codec.new("mmpc_msgs/msg/Command", header=codec.header(now_ns, frames.BASE_FRAME),
                                 state_stamp=codec.ns_to_time(self.index),
                                 joint_velocities=[float(self.index)] + [0.0] * 6)
                 self.out.put(msg)
