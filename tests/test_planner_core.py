@@ -282,6 +282,26 @@ def test_a_command_outside_U_never_leaves():
     assert out.fallback == "zero" and "joint speeds" in out.guard
 
 
+def test_a_controller_that_guarantees_U_is_not_checked_again():
+    core, ctrl = make_core()
+    ctrl.commands_in_U = True  # as mmpc.nmpc.Nmpc declares: its commands are in U by construction
+    core = PlannerCore(core.params, controller=ctrl)
+    ctrl.answer = StandInResult(np.array([10.0, 0.0, 0.0]), np.zeros(7))
+    out = core.step(snapshot(0), now_ns=0)
+    assert out.guard == "" and out.fallback == "none"  # the one U check is the NMPC's
+    from mmpc.nmpc.controller import Nmpc
+    assert Nmpc.commands_in_U
+
+
+@pytest.mark.parametrize("field_name, value", [("q", np.zeros(6)), ("base_pose", np.zeros(2)),
+                                               ("p_world_ee", np.array([0.0, math.nan, 1.0]))])
+def test_a_malformed_snapshot_is_refused_once_at_the_boundary(field_name, value):
+    core, ctrl = make_core()
+    out = core.step(replace(snapshot(0), **{field_name: value}), now_ns=0)
+    assert isinstance(out, Skipped) and out.kind == "bad_state" and not ctrl.calls
+    assert core.next_instant_ns is None  # not acted on: the next good snapshot is the first instant
+
+
 # --------------------------------------------------------------------------- convergence
 def _at_goal_snapshot(core: PlannerCore, stamp_ns: int, dp_m: float = 0.0, angle_rad: float = 0.0) -> StateSnapshot:
     s = snapshot(stamp_ns)

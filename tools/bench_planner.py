@@ -64,6 +64,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stack", action="store_true",
                         help="measure the real stack (launch_configs/realtime.yaml, scenario 1 to convergence) instead")
     parser.add_argument("--out", default=None, help="--stack: where the run's log goes (default: a temporary folder)")
+    parser.add_argument("--core", action="store_true",
+                        help="instead: the planner's Python before the command's put, in process (bench_planner_core; "
+                             "with --compare REV, --rounds N)")
+    parser.add_argument("--compare", metavar="REV", default=None, help="--core: also measure the tree at git revision REV")
+    parser.add_argument("--rounds", type=int, default=5, help="--core: rounds a tree, alternating (default 5)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -288,6 +293,9 @@ def _planner_latency_figures(diag_in) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.core:
+        from mmpc.tools import bench_planner_core
+        return bench_planner_core.run(args)
     if args.stack:
         return _run_stack(args)
     out = bench_latency(args.periods, args.scenario, args.backend, args.poll_s, args.warmup, args.timing, args.stream_hz)

@@ -40,6 +40,8 @@ def orientation_error(R_world_ee, R_ref) -> float:
 def within_thresholds(e_p, e_theta, position_threshold_m: float = POSITION_THRESHOLD_M,
                       orientation_threshold: float = ORIENTATION_THRESHOLD):
     """Both errors strictly below their thresholds (NaN is outside); scalars or arrays alike."""
+    if isinstance(e_p, float) and isinstance(e_theta, float):  # the per-period case, without numpy
+        return e_p < position_threshold_m and e_theta < orientation_threshold
     e_p, e_theta = np.asarray(e_p, float), np.asarray(e_theta, float)
     inside = (e_p < position_threshold_m) & (e_theta < orientation_threshold)
     return bool(inside) if inside.ndim == 0 else inside

@@ -110,6 +110,10 @@ class _Plan:
 class Nmpc:
     """The OCP of eq. (15) and one backend, built once; ``solve`` once a control period."""
 
+    #: Every command ``solve`` returns lies in U (clipped onto it, a fraction of it, or zero):
+    #: the planner does not check it again (``mmpc.planner.core.Controller``).
+    commands_in_U = True
+
     def __init__(self, robot: RobotModel, config: NmpcConfig | None = None):
         t0 = time.perf_counter()
         self.robot = robot

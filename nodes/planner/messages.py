@@ -15,7 +15,8 @@ import numpy as np
 from mmpc.msgs import codec
 from mmpc.msgs.convert import BASE_FRAME, ODOM_FRAME, pose, position_of, quat_of
 from mmpc.nmpc.backends import Status
-from mmpc.planner.core import PlannerStep, StateSnapshot
+from mmpc.planner.core import PlannerStep
+from mmpc.planner.feedback import StateSnapshot
 from mmpc.planner.progress import HELD_STATUS
 
 __all__ = ["ODOM_FRAME", "BASE_FRAME", "FALLBACK_CODES", "snapshot_from_msg", "reference_fields",

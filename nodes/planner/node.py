@@ -51,7 +51,9 @@ import numpy as np
 from mmpc.errors import ConfigError, MessageError
 from mmpc.msgs import obstacles as obstacle_msgs
 from mmpc.planner import messages
-from mmpc.planner.core import PlannerCore, PlannerStep, Skipped, StateSnapshot, goal_from_params
+from mmpc.planner.core import PlannerCore, PlannerStep, Skipped
+from mmpc.planner.feedback import StateSnapshot
+from mmpc.planner.goal import goal_from_params
 from mmpc.planner.params import PlannerParams
 from mmpc.runtime import diagnostics as diag
 from mmpc.runtime.inputs import Received
