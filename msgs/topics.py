@@ -37,7 +37,8 @@ class Topic:
     publisher: str
     rate: str
     description: str
-    subscribers: tuple[str, ...] = ("logger",)  # who is expected to listen (documentation, `--print-graph`)
+    subscribers: tuple[str, ...] = ("logger",)  # who listens: node types (checked against their declarations,
+                                                # mmpc.runtime.registry.graph_problems) and others (viewers, launcher)
     congestion: Literal["block", "drop"] = "block"
     priority: Literal["real_time", "interactive_high", "data_high", "data", "data_low"] = "data"
     express: bool = False
@@ -57,7 +58,7 @@ _ROWS = [
           subscribers=("estimator", "planner", "logger"), priority="interactive_high", express=True),
     Topic("robot_description", "std_msgs/msg/String", "plant", "once + on request",
           "the URDF text the plant simulates (latched: `get` on the key returns it)",
-          subscribers=("logger", "viewers"), latched=True),
+          subscribers=("estimator", "logger", "viewers"), latched=True),
     Topic("joint_states", "sensor_msgs/msg/JointState", "plant", "80 Hz",
           "measured arm and wheel joints: position rad, velocity rad/s, effort N m",
           subscribers=("estimator", "logger"), priority="interactive_high", express=True),

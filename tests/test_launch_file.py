@@ -121,7 +121,7 @@ def test_print_graph_and_check(tmp_path, common):
     r = subprocess.run(mmpc_command("launch", str(top), "--print-graph"), capture_output=True, text=True, timeout=30)
     assert r.returncode == 0 and r.stdout.strip() == text
     r = subprocess.run(mmpc_command("launch", str(top), "--check", "--set", "seed=5"), capture_output=True, text=True, timeout=30)
-    assert r.returncode == 0 and "OK (2 nodes: echo, talker)" in r.stdout
+    assert r.returncode == 0 and "OK (2 nodes: echo, talker;" in r.stdout and "match msgs/topics.py" in r.stdout
 
 
 def test_the_launcher_gives_the_logger_the_launch_file_to_record():

@@ -1,8 +1,13 @@
-"""The topic table: every type is known to the codec, keys are well formed, README in sync."""
+"""The topic table: every type is known to the codec, keys are well formed, README in sync, and the
+graph it describes is what the node types declare (mmpc.runtime.registry) and use (their code)."""
+import dataclasses
+import re
+
 import pytest
 
 from mmpc.errors import ConfigError
 from mmpc.msgs import codec, readme, topics
+from mmpc.runtime import registry
 
 
 def test_every_topic_type_is_known():
@@ -49,10 +54,42 @@ def test_unknown_topic_lists_the_known_ones():
 def test_names_are_valid_key_chunks():
     import zenoh
     for t in topics.TOPICS.values():
-        assert zenoh.KeyExpr(t.key()) is not None
+        assert str(zenoh.KeyExpr(t.key())) == t.key(), f"{t.name}: not a canonical key expression"
         assert "*" not in t.name and not t.name.startswith("/") and not t.name.endswith("/")
 
 
 def test_readme_table_is_in_sync():
     text = readme.README.read_text()
     assert readme.render(text) == text, "msgs/README.md is out of date: run `python -m mmpc.msgs.readme`"
+
+
+def test_the_nodes_declared_topics_are_the_tables():
+    assert registry.graph_problems() == []
+    registry.check_graph()  # what `mmpc launch` runs
+
+
+def test_a_table_that_leaves_out_a_subscriber_is_caught(monkeypatch):
+    row = topics.TOPICS["robot_description"]
+    monkeypatch.setitem(topics.TOPICS, "robot_description", dataclasses.replace(row, subscribers=("logger",)))
+    problems = registry.graph_problems()
+    assert len(problems) == 1 and "'robot_description'" in problems[0] and "['estimator']" in problems[0]
+    with pytest.raises(ConfigError, match="robot_description"):
+        registry.check_graph()
+
+
+_USES = re.compile(r"self\.(publish|subscribe)\(\s*\"([^\"]+)\"")
+
+
+@pytest.mark.parametrize("kind", [k for k in registry.NODES if registry.ALL_TOPICS not in registry.NODES[k].subscribes])
+def test_each_node_type_uses_exactly_the_topics_it_declares(kind):
+    """Read from the node's source (no process): every literal publish/subscribe is declared, and
+    every declaration is used (the runtime also refuses an undeclared one: Node._check_declared)."""
+    import inspect
+
+    spec = registry.NODES[kind]
+    source = inspect.getsource(registry.node_class(kind))
+    used = {"publish": set(), "subscribe": set()}
+    for verb, name in _USES.findall(source):
+        used[verb].add(name)
+    assert used["publish"] == set(spec.publishes), kind
+    assert used["subscribe"] == set(spec.subscribes) - {"clock"}, kind  # clock: the runtime's, in lockstep

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 import math
 import subprocess
 
@@ -12,7 +13,7 @@ from mmpc.model.scenarios import load_scenarios
 from mmpc.paths import LAUNCH_DIR
 from mmpc.runtime.launch_file import load_launch_file
 from mmpc.runtime.processes import mmpc_command
-from mmpc.tools.scenarios import SCENARIO_IDS, check_shared_settings, scenario_file
+from mmpc.tools.scenarios import SCENARIO_IDS, check_shared_settings, requests_for, scenario_file
 
 SHIPPED = sorted(LAUNCH_DIR.glob("*.yaml"))
 STACK = {"logger", "planner", "estimator", "plant"}
@@ -40,8 +41,35 @@ def test_every_shipped_file_validates_and_is_exercised(path):
     plan = load_launch_file(path)
     assert {n.kind for n in plan.nodes} == STACK and plan.spec.router.mode == "start"
     check_shared_settings(plan)
-    module, _, func = EXERCISED_BY[path.name].partition(":")
-    assert callable(getattr(importlib.import_module(module), func)), f"{path.name}: no test {EXERCISED_BY[path.name]}"
+    assert _runs(EXERCISED_BY[path.name], path), f"{path.name}: {EXERCISED_BY[path.name]} does not run it"
+
+
+def _runs(test: str, path) -> bool:
+    """Whether the test ``module:function`` runs the launch file: its module names the file, or it
+    runs the shipped scenario files (``requests_for()``) and is parametrized over their ids, or the
+    file is included by every scenario file that test runs (common.yaml)."""
+    module, _, func = test.partition(":")
+    mod = importlib.import_module(module)
+    fn = getattr(mod, func, None)
+    if not (callable(fn) and func.startswith("test_")):
+        return False
+    source = inspect.getsource(mod)
+    if f'"{path.name}"' in source:
+        return True
+    ids = {v for m in getattr(fn, "pytestmark", []) if m.name == "parametrize" and m.args[0] == "scenario_id"
+           for v in m.args[1]}
+    if "requests_for()" not in source or ids != set(SCENARIO_IDS):
+        return False
+    run = {r.launch_file for r in requests_for()}
+    return path in run or all(path in load_launch_file(f).files for f in run)
+
+
+def test_the_exercised_by_check_can_fail():
+    realtime = LAUNCH_DIR / "realtime.yaml"
+    assert _runs(EXERCISED_BY["realtime.yaml"], realtime)
+    assert not _runs(EXERCISED_BY["default.yaml"], realtime)           # another file's test
+    assert not _runs("test_e2e_realtime:test_no_such_test", realtime)  # no such function
+    assert not _runs(EXERCISED_BY["scenario_1.yaml"], LAUNCH_DIR / "pedestal.yaml")  # not a scenario file
 
 
 @pytest.mark.parametrize("path", [*SHIPPED, LAUNCH_DIR / "multihost" / "planner.yaml"], ids=lambda p: p.name)
@@ -109,9 +137,9 @@ def test_the_plant_follows_the_nmpc_settings_written_once_in_common(tmp_path):
 def test_a_graph_whose_nodes_disagree_on_a_shared_setting_is_refused(override, other):
     from mmpc import config
 
-    plan = load_launch_file(scenario_file(2), overrides=config.parse_set([override]))
+    # every launch checks it: load_launch_file (mmpc launch, --check, mmpc scenarios) refuses the graph
     with pytest.raises(ConfigError, match=rf"scenario_2\.yaml: key 'nodes\.plant\.params\.\w+': expected the {other}'s"):
-        check_shared_settings(plan)
+        load_launch_file(scenario_file(2), overrides=config.parse_set([override]))
 
 
 def test_launch_check_and_graph_from_the_command_line():

@@ -57,7 +57,7 @@ from pathlib import Path
 from mmpc import config
 from mmpc.errors import ConfigError
 from mmpc.paths import LAUNCH_DIR
-from mmpc.runtime.launch_file import LaunchPlan, load_launch_file
+from mmpc.runtime.launch_file import SHARED_SETTINGS, LaunchPlan, check_shared_settings, load_launch_file  # noqa: F401 - re-exported
 from mmpc.runtime.processes import free_port, mmpc_command
 from mmpc.tools.report import ORI_TOL, POS_TOL_M, violations_cell  # the thresholds and the column, defined once
 
@@ -125,53 +125,6 @@ def requests_for(files: list[Path] | None = None, only: list[int] | None = None)
             raise ConfigError(f"launch files: two files named {dupes[0]}.yaml would write the same log; rename one")
         return [RunRequest(Path(f).stem, Path(f)) for f in files]
     return [RunRequest(f"scenario_{i}", scenario_file(i)) for i in (only or SCENARIO_IDS)]
-
-
-# Settings two nodes of a graph must agree on, as (node type, parameter path) pairs: the plant
-# steps the planner's control period and checks the constraints the NMPC imposes
-# (nodes/plant/README.md); it draws the sensor noise the estimator's filter weighs with.
-SHARED_SETTINGS: tuple[tuple[tuple[str, str], tuple[str, str]], ...] = (
-    (("plant", "tau_s"), ("planner", "nmpc.tau_s")),
-    (("plant", "ee_box_lower_m"), ("planner", "nmpc.ee_box_lower_m")),
-    (("plant", "ee_box_upper_m"), ("planner", "nmpc.ee_box_upper_m")),
-    (("plant", "manipulability_min"), ("planner", "nmpc.eps_manipulability")),
-    (("plant", "noise"), ("estimator", "noise")),
-)
-
-
-def _get(params: dict, path: str):
-    for k in path.split("."):
-        params = params.get(k) if isinstance(params, dict) else None
-    return params
-
-
-def check_shared_settings(plan: LaunchPlan) -> None:
-    """ConfigError when two nodes of the graph disagree on a setting they share (SHARED_SETTINGS)."""
-    by_kind: dict[str, list] = {}
-    for n in plan.nodes:
-        by_kind.setdefault(n.kind, []).append(n)
-    for (kind_a, key_a), (kind_b, key_b) in SHARED_SETTINGS:
-        for a in by_kind.get(kind_a, []):
-            for b in by_kind.get(kind_b, []):
-                va, vb = _get(a.params, key_a), _get(b.params, key_b)
-                if va is None:  # e.g. the plant's box check is off: nothing to agree on
-                    continue
-                if not _same(va, vb):
-                    raise ConfigError(
-                        f"{plan.path}: key 'nodes.{a.name}.params.{key_a}': expected the {kind_b}'s "
-                        f"nodes.{b.name}.params.{key_b} = {vb!r}, got {va!r} "
-                        "(set both, e.g. through the anchors of launch_configs/common.yaml)")
-
-
-def _same(a, b) -> bool:
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    try:
-        return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
-    except (TypeError, ValueError):
-        return a == b
 
 
 # --------------------------------------------------------------------------- one run
@@ -328,8 +281,7 @@ def run_scenarios(requests: list[RunRequest], out: Path, *, mode: str | None = N
     for req in requests:  # everything is checked before the first run starts
         sets = _overrides(req, out, mode=mode, seed=seed, time_limit_s=time_limit_s, wall_limit_s=wall_limit_s,
                           port=0, extra=list(extra_sets))
-        plan = load_launch_file(req.launch_file, overrides=config.parse_set(sets))
-        check_shared_settings(plan)
+        plan = load_launch_file(req.launch_file, overrides=config.parse_set(sets))  # shared settings checked there
         missing = {"logger", "plant"} - {n.kind for n in plan.nodes}
         if missing:
             raise ConfigError(f"{plan.path}: key 'nodes': expected a logger and a plant (the table is read from "

@@ -27,6 +27,7 @@ import time
 from mmpc import config
 from mmpc.errors import ConfigError
 from mmpc.msgs import topics
+from mmpc.runtime import registry
 from mmpc.runtime.launch_file import LaunchPlan, load_launch_file, start_order
 from mmpc.runtime.supervisor import ChildSpec, Supervisor, describe_exit
 from mmpc.runtime.processes import mmpc_command, node_command, wait_for_port
@@ -50,8 +51,10 @@ def run(args: argparse.Namespace) -> int:
     if args.print_graph:
         print(graph_text(plan))
         return 0
-    if args.check:
-        print(f"{plan.path}: OK ({len(plan.nodes)} nodes: {', '.join(n.name for n in plan.nodes)})")
+    registry.check_graph()  # every launch: the nodes' declared topics are the table's
+    if args.check:  # the file, every node's parameters and the shared settings (load_launch_file), and the graph
+        print(f"{plan.path}: OK ({len(plan.nodes)} nodes: {', '.join(n.name for n in plan.nodes)}; shared settings "
+              f"agree; the nodes' declared topics match msgs/topics.py)")
         return 0
     return Launcher(plan).run()
 

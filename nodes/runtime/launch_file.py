@@ -55,6 +55,7 @@ node's parameters against its type's schema from the registry.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -244,8 +245,57 @@ def load_launch_file(path: str | Path, overrides: dict | None = None) -> LaunchP
         n.scenario = scenario if n.entry.scenario is None else resolve_scenario(n.entry.scenario, spec.scenario_table, top)
     if obstacles:
         _check_obstacles_leave_room(top, obstacles, planned, scenario)
-    return LaunchPlan(path.resolve(), spec, planned, scenario, [p for p, _ in layers if str(p) != "--set"],
-                      obstacles)
+    plan = LaunchPlan(path.resolve(), spec, planned, scenario, [p for p, _ in layers if str(p) != "--set"], obstacles)
+    check_shared_settings(plan)
+    return plan
+
+
+# Settings two nodes of a graph must agree on, as (node type, parameter path) pairs: the plant
+# steps the planner's control period and checks the constraints the NMPC imposes
+# (nodes/plant/README.md); it draws the sensor noise the estimator's filter weighs with.
+SHARED_SETTINGS: tuple[tuple[tuple[str, str], tuple[str, str]], ...] = (
+    (("plant", "tau_s"), ("planner", "nmpc.tau_s")),
+    (("plant", "ee_box_lower_m"), ("planner", "nmpc.ee_box_lower_m")),
+    (("plant", "ee_box_upper_m"), ("planner", "nmpc.ee_box_upper_m")),
+    (("plant", "manipulability_min"), ("planner", "nmpc.eps_manipulability")),
+    (("plant", "noise"), ("estimator", "noise")),
+)
+
+
+def _get(params: dict, path: str):
+    for k in path.split("."):
+        params = params.get(k) if isinstance(params, dict) else None
+    return params
+
+
+def check_shared_settings(plan: LaunchPlan) -> None:
+    """ConfigError when two nodes of the graph disagree on a setting they share (SHARED_SETTINGS);
+    every :func:`load_launch_file` runs it, so every launch (``mmpc launch``, ``mmpc scenarios``) is checked."""
+    by_kind: dict[str, list] = {}
+    for n in plan.nodes:
+        by_kind.setdefault(n.kind, []).append(n)
+    for (kind_a, key_a), (kind_b, key_b) in SHARED_SETTINGS:
+        for a in by_kind.get(kind_a, []):
+            for b in by_kind.get(kind_b, []):
+                va, vb = _get(a.params, key_a), _get(b.params, key_b)
+                if va is None:  # e.g. the plant's box check is off: nothing to agree on
+                    continue
+                if not _same(va, vb):
+                    raise ConfigError(
+                        f"{plan.path}: key 'nodes.{a.name}.params.{key_a}': expected the {kind_b}'s "
+                        f"nodes.{b.name}.params.{key_b} = {vb!r}, got {va!r} "
+                        "(set both, e.g. through the anchors of launch_configs/common.yaml)")
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    try:
+        return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
+    except (TypeError, ValueError):
+        return a == b
 
 
 def _check_obstacles_leave_room(top: str, obstacles: tuple[Obstacle, ...], planned: list[PlannedNode],

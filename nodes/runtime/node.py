@@ -50,7 +50,9 @@ import zenoh
 
 from mmpc.msgs import codec, ros2, topics
 from mmpc.msgs.layout import Layout, Wire
+from mmpc.errors import ConfigError
 from mmpc.runtime import diagnostics as diag
+from mmpc.runtime import registry
 from mmpc.runtime.clock import Clock, SimClock, WallClock
 from mmpc.runtime.inputs import Received
 from mmpc.runtime.session import ZenohParams, open_session
@@ -165,7 +167,9 @@ class Node:
         to own the clock (the plant)."""
         if self.ctx.timing == "lockstep":
             sim = SimClock()
-            self._clock_inbox = self.subscribe("clock", depth=4, on_message=lambda rx: sim.observe(rx.stamp_ns))
+            # the runtime's own subscription (every node on the default clock), not held to the node's declaration
+            self._clock_inbox = self._subscribe("clock", depth=4, overflow="drop_oldest", check_stamps=True, wake=True,
+                                                max_future_s=None, on_message=lambda rx: sim.observe(rx.stamp_ns))
             return sim
         return WallClock()
 
@@ -184,6 +188,12 @@ class Node:
         the node's time base (the plant's measurements): such a stamp would otherwise become
         its publisher's "last stamp" and every real sample after it ``stamp_backwards``.
         """
+        self._check_declared(topic, "subscribes")
+        return self._subscribe(topic, depth=depth, overflow=overflow, on_message=on_message, check_stamps=check_stamps,
+                               wake=wake, max_future_s=max_future_s)
+
+    def _subscribe(self, topic: str, *, depth: int, overflow: Overflow, on_message: Callable[[Received], Any] | None,
+                   check_stamps: bool, wake: bool, max_future_s: float | None) -> Inbox:
         inbox = Inbox(self._session(), topic, self.robot, depth=depth, overflow=overflow, check_stamps=check_stamps,
                       wake=self._wake if wake else None, max_future_s=max_future_s,
                       now_ns=None if max_future_s is None else self._clock_now_for_checks, layout=self.layout)
@@ -195,10 +205,23 @@ class Node:
 
     def publish(self, topic: str) -> Outbox:
         """A publisher of a topic of the table (``outbox.put(msg)``)."""
+        if topic not in registry.EVERY_NODE_PUBLISHES:
+            self._check_declared(topic, "publishes")
         out = Outbox(self._session(), topic, self.robot, layout=self.layout)
         self._outboxes.append(out)
         self._declare_ros_endpoint(ros2.ENTITY_PUBLISHER, out.topic)
         return out
+
+    def _check_declared(self, topic: str, what: str) -> None:
+        """A registered node type uses only the topics its registry entry declares (the checked graph)."""
+        spec = registry.NODES.get(self.kind)
+        if spec is None:  # a node class outside the registry (tests, examples): nothing declared to hold it to
+            return
+        declared = getattr(spec, what)
+        if topic not in declared and registry.ALL_TOPICS not in declared:
+            raise ConfigError(f"node type '{self.kind}' {what[:-1]}s '{topic}', which mmpc.runtime.registry does not "
+                              f"declare for it (declared: {', '.join(declared) or 'none'}): add it there and to "
+                              "msgs/topics.py")
 
     def declare_ros_subscription(self, topic: str) -> None:
         """On the ros2 wire, the ``MS`` token of a subscription the node makes by itself
