@@ -374,7 +374,7 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
     lines = [fmt(_HEAD), "|" + "|".join("-" * (w + 2) for w in width) + "|", *map(fmt, rows)]
     done = [r for r in results if r.summary]
     lines += ["", f"{sum(r.converged for r in results)} of {len(results)} converged: at the end of the run the plant's "
-              f"true end-effector error is within {pos_tol_m * 1e3:g} mm and E^theta <= {ori_tol:g} (eq. 16); "
+              f"true end-effector error is below {pos_tol_m * 1e3:g} mm and E^theta below {ori_tol:g} (eq. 16); "
               "settling: simulated time after which it stays within both. Solve times: the planner's "
               "solver_stats (the paper: CasADi + IPOPT on a Core i7 2.1 GHz). Violations: the plant's count of "
               "entries into violation of a constraint (joint positions and speeds, wheel speeds, end-effector box, "

@@ -1,0 +1,1 @@
+../nodes/__init__.py
