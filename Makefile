@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN     = $(VENV)/bin
 
-.PHONY: setup test demo clean
+.PHONY: setup test lint demo clean
 
 setup: $(VENV)/.installed
 
@@ -16,6 +16,11 @@ $(VENV)/.installed: pyproject.toml setup.py
 
 test: setup
 	$(BIN)/python -m pytest
+
+# the linter over the tree, the type checker over the modules pyproject.toml lists ([tool.mypy] files)
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 demo: setup
 	$(BIN)/mmpc scenarios --only 4 --out runs/demo

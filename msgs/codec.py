@@ -68,7 +68,7 @@ def known(typename: str) -> bool:
     return typename in TYPESTORE.fielddefs
 
 
-def msg_class(typename: str) -> type:
+def msg_class(typename: str) -> Any:
     """The rosbags dataclass of a ROS 2 type (``'mmpc_msgs/msg/Command'``)."""
     try:
         return TYPESTORE.types[typename]

@@ -142,7 +142,7 @@ def convert(value: Any, tp: Any, *, source: str, key: str, partial: bool = False
         for member in members:
             try:
                 return convert(value, member, source=source, key=key, partial=partial)
-            except ConfigError as exc:
+            except ConfigError:
                 if len(members) == 1 and isinstance(value, (Mapping, list, tuple)):
                     raise  # the inner error (e.g. an unknown key deeper down) says more
         fail()

@@ -5,7 +5,8 @@ reachability study (README, "Reachability") finds no contact-free pose for the t
 1, 2, 7 and 8 in either variant; the rest are reachable. Here: an unreachable goal ends at rest,
 said so (``gave_up`` -> ``unreachable`` in the table) in bounded time, with no contact and no
 violation at the plant; a reachable goal on the real robot's geometry (``pedestal.yaml``,
-scenario 5) converges with no contact, in lockstep and in real time (no deadline missed). Judged from the plant's ground truth and its monitor.
+scenario 5) converges with no contact, in lockstep and in real time (no deadline missed). Judged from the plant's ground truth and
+its monitor.
 """
 from __future__ import annotations
 

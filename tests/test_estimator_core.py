@@ -252,7 +252,7 @@ def test_a_fix_stamped_ahead_of_the_clock_is_refused_and_cannot_hide_the_fixes_s
     assert est.rejections[Rejection.FIX_FUTURE] == 1
     assert "rejected " + Rejection.FIX_FUTURE in est.status()["values"]
     # joint states go on, fixes do not: stale after fix_timeout_s as if the future fix never came
-    while (snap := est.on_joint_state(t + 10_000_000, last.names, last.position, last.velocity,
+    while (est.on_joint_state(t + 10_000_000, last.names, last.position, last.velocity,
                                       received_ns=t + 10_000_000)) is not None:
         t += 10_000_000
     assert "base_pose_fix silent" in est.status()["message"]

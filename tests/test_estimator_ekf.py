@@ -67,7 +67,7 @@ def test_prediction_jacobians_match_finite_differences():
         x, u, dt = rng.normal(size=3), rng.normal(size=3) * [0.1, 0.1, 0.3], 0.15
         P0 = np.zeros((3, 3))
         # F, G are read back from the covariance: P+ = F e_i e_i^T F^T with P = e_i e_i^T, etc.
-        f = lambda xx, uu: predict_pose(xx, P0, uu, np.zeros((3, 3)), dt, Q)[0]
+        f = lambda xx, uu: predict_pose(xx, P0, uu, np.zeros((3, 3)), dt, Q)[0]  # noqa: E731
         F_fd = np.column_stack([(f(x + h, u) - f(x - h, u)) / 2e-6 for h in np.eye(3) * 1e-6])
         G_fd = np.column_stack([(f(x, u + h) - f(x, u - h)) / 2e-6 for h in np.eye(3) * 1e-6])
         for i in range(3):
@@ -221,7 +221,7 @@ def test_delay_compensation_matters():
                 BasePoseEKF(PARAMS, compensate_delay=compensate), on_step=on_step)
         results[compensate] = (np.array(errors), np.array(nees))
     (e_ok, nees_ok), (e_naive, nees_naive) = results[True], results[False]
-    rms = lambda e, cols: math.sqrt(np.mean(e[:, cols] ** 2))
+    rms = lambda e, cols: math.sqrt(np.mean(e[:, cols] ** 2))  # noqa: E731
     assert rms(e_naive, [2]) > 3.0 * rms(e_ok, [2])
     assert rms(e_naive, [0, 1]) > rms(e_ok, [0, 1])
     n = len(nees_naive)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from mmpc.model.collision import CollisionModel, collision_model
+from mmpc.model.collision import collision_model
 from mmpc.model.obstacles import parse_obstacles, signed_distance
 from mmpc.model.scenarios import load_scenarios
 from mmpc.model.variants import VARIANTS

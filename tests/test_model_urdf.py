@@ -95,8 +95,8 @@ def test_every_link_has_a_physical_inertial(path):
         inertial = link.find("inertial")
         assert inertial is not None, link.get("name")
         mass = float(inertial.find("mass").get("value"))
-        I = inertial.find("inertia").attrib
-        ixx, iyy, izz = (float(I[k]) for k in ("ixx", "iyy", "izz"))
+        inertia = inertial.find("inertia").attrib
+        ixx, iyy, izz = (float(inertia[k]) for k in ("ixx", "iyy", "izz"))
         assert mass > 0 and min(ixx, iyy, izz) > 0
         assert ixx + iyy >= izz and iyy + izz >= ixx and ixx + izz >= iyy  # triangle inequality
         if link.get("name") in MASSES:

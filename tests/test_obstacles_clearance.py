@@ -8,7 +8,7 @@ import pytest
 
 from mmpc.model.clearance import base_bodies, obstacle_set_problem, robot_overlaps
 from mmpc.model.collision import collision_model
-from mmpc.model.obstacles import parse_obstacles, signed_distance
+from mmpc.model.obstacles import parse_obstacles
 from mmpc.model.robot import base_transform
 from mmpc.model.scenarios import load_scenarios
 

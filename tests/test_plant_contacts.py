@@ -164,7 +164,7 @@ def test_broad_phase_finds_what_checking_every_pair_finds():
     rng = np.random.default_rng(11)
     ball = {"name": "ball", "kind": "sphere", "center_world_m": [START.x_m + 0.4, 0.0, 0.9], "size_m": [0.2]}
     with make(obstacles=(ball,)) as sim:
-        model, bc = sim.model, sim._bc
+        model = sim.model
         seen = 0
         for _ in range(60):
             q = rng.uniform(model.q_lower, model.q_upper)

@@ -69,7 +69,8 @@ def synthesize(path, *, scenario, p0, p_ref, phi_ref, tau_conv_s, n, rng, plant_
     run = RunInfo(robot=ROBOT, seed=1, urdf_path="urdf/mmpc.urdf", urdf_text=urdf, extra=extra)
     truth = {"t": [], "e_p": [], "E": [], "solve": [], "misses": 0, "fallbacks": 0, "lost": 0, "violations": 0}
     with McapRecorder(path, run) as rec:
-        ee, ref, stats, joints = Pub(rec, "ground_truth/ee_pose", 1), Pub(rec, "reference", 2), Pub(rec, "solver_stats", 3), Pub(rec, "joint_states", 4)
+        ee, ref = Pub(rec, "ground_truth/ee_pose", 1), Pub(rec, "reference", 2)
+        stats, joints = Pub(rec, "solver_stats", 3), Pub(rec, "joint_states", 4)
         diag = Pub(rec, "diagnostics", 5)
         log_ns = 1_000
         if publish_reference:

@@ -15,8 +15,6 @@ import ipaddress
 import os
 import socket
 import struct
-import subprocess
-import sys
 import time
 from pathlib import Path
 

@@ -19,7 +19,7 @@ import zenoh
 from mmpc.errors import ConfigError
 from mmpc.msgs import topics
 from mmpc.runtime import certs_cli, security
-from mmpc.runtime.testing import RouterProcess, free_port, mmpc_command, wait_for_port, _Process
+from mmpc.runtime.testing import free_port, mmpc_command, wait_for_port, _Process
 
 ROBOT = topics.DEFAULT_ROBOT
 needs_openssl = pytest.mark.skipif(shutil.which("openssl") is None, reason="the openssl command is not installed")

@@ -92,7 +92,6 @@ def bench_node(n_samples: int) -> dict[str, dict[str, float]]:
             node.wait_ready(session, 60.0)
             inbox = session.subscribe("robot_state")
             session.subscribe("diagnostics")
-            period_ns = samples[1].stamp_ns - samples[0].stamp_ns
             fix_at = {f.arrival_ns: f for f in drive.fixes}
             put_ns: dict[int, int] = {}
             put_to_put, round_trip = [], []

@@ -42,7 +42,6 @@ def measure(periods: int, scenario: int) -> dict:
     """Per-period times (us) of the command's path, the solve replayed (in this process's mmpc)."""
     from mmpc.model.scenarios import load_scenarios
     from mmpc.nmpc.closed_loop import KinematicPlant
-    from mmpc.nmpc.controller import Nmpc
     from mmpc.planner import messages
     from mmpc.planner.core import PlannerCore
     from mmpc.planner.params import PlannerParams
@@ -51,7 +50,7 @@ def measure(periods: int, scenario: int) -> dict:
 
     params = PlannerParams(scenario=scenario)
     core0 = PlannerCore(params, wall_clock_budgets=False)
-    nmpc: Nmpc = core0.controller
+    nmpc = core0.controller
     sc = load_scenarios(variant=params.variant)[scenario]
     plant = KinematicPlant(core0.robot, sc.initial_base_pose, sc.initial_q)
     tau_ns = core0.tau_ns

@@ -18,7 +18,8 @@ It is kept only when the reachability study (``mmpc.tools.reachability``: the IK
 OCP's covering spheres, verified with the exact shapes, det(J J^T) >= the OCP's threshold)
 finds a contact-free pose reaching it, with up to ``seeds_per_goal`` random starts (15; it stops
 at the first verified hit: a goal of Table 1 that is reachable is found by 70 to 100 % of the
-starts, so a reachable goal is rarely missed, and a missed one only makes the set conservative). The study's verdict and pose are stored with each goal. A second set,
+starts, so a reachable goal is rarely missed, and a missed one only makes the set conservative).
+The study's verdict and pose are stored with each goal. A second set,
 ``random_<seed>_kinematic.yaml``, keeps every candidate reachable without the contact
 constraints (the paper's notion; ``kinematic_seeds`` = 10 starts for a goal not found
 contact-free), each marked with its contact-free verdict.
@@ -238,7 +239,8 @@ def generate(variant: str = "paper", count: int = 60, seed: int = 1, seeds_per_g
     info = {"seed": seed, "candidates": n, "orientation": "uniform on SO(3)",
             "box_m": {"lower": [float(v) for v in box[0]], "upper": [float(v) for v in box[1]]},
             "max_xy_from_start_m": MAX_XY_FROM_START_M,
-            "study": {"seeds_per_goal": seeds_per_goal, "kinematic_seeds": kinematic_seeds, "stop_after_hits": 1, "inflation_m": free.inflation_m,
+            "study": {"seeds_per_goal": seeds_per_goal, "kinematic_seeds": kinematic_seeds, "stop_after_hits": 1,
+                      "inflation_m": free.inflation_m,
                       "singularity_threshold": free.threshold}}
     return (GoalSet(variant, kept, {**info, "kept": "contact-free reachable", "count": len(kept)}),
             GoalSet(variant, kinematic, {**info, "kept": "reachable without contact constraints", "count": len(kinematic)}))

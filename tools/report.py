@@ -523,7 +523,8 @@ def markdown_table(rows: list[RunSummary], pos_tol_m: float, ori_tol: float) -> 
                           _fmt(g["final_orientation_error"], ".2e"), g["outcome"]] + [""] * (len(head) - 6)
                 lines.append("| " + " | ".join(gcells) + " |")
     lines += ["", "A run with several goals: its row is the goal in force at the end (settling from that goal's "
-              "start), one row a goal beneath it. ", f"Converged: within |e_p| < {pos_tol_m} m and E^theta < {ori_tol} at the end; settling: "
+              "start), one row a goal beneath it. ",
+              f"Converged: within |e_p| < {pos_tol_m} m and E^theta < {ori_tol} at the end; settling: "
               "the first time after which every sample stays within both. Violations: the plant's count of "
               "entries into violation of a constraint, contacts included and shown apart (from its diagnostics; "
               f"marked * when taken instead from joint_states beyond a URDF limit by more than {LIMIT_TOL}: "

@@ -413,11 +413,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the results as JSON (progress lines go to stderr)")
     parser.add_argument("--time-limit-s", type=float, default=DEFAULT_TIME_LIMIT_S, metavar="S",
                         help=f"end a run after S s of simulated time (default {DEFAULT_TIME_LIMIT_S:g})")
-    parser.add_argument("--wall-limit-s", type=float, metavar="S", help="end a run after S s of wall time (default: the launch file's duration_s)")
+    parser.add_argument("--wall-limit-s", type=float, metavar="S",
+                        help="end a run after S s of wall time (default: the launch file's duration_s)")
     parser.add_argument("--seed", type=int, help="the run's seed (default: the launch file's)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="extra launch-file override for every run, as `mmpc launch --set` (repeatable)")
-    parser.add_argument("--pos-tol-m", type=float, default=POS_TOL_M, help=f"convergence: final |e_p| at the plant, m (default {POS_TOL_M:g})")
+    parser.add_argument("--pos-tol-m", type=float, default=POS_TOL_M,
+                        help=f"convergence: final |e_p| at the plant, m (default {POS_TOL_M:g})")
     parser.add_argument("--ori-tol", type=float, default=ORI_TOL, help=f"convergence: final E^theta at the plant (default {ORI_TOL:g})")
     parser.add_argument("--no-figures", action="store_true", help="skip the report's figures (tables only)")
 

@@ -33,7 +33,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mmpc.model.mecanum import WHEEL_ORDER, wheel_positions
+from mmpc.model.mecanum import wheel_positions
 from mmpc.model.variants import VARIANTS, srdf_filename, urdf_filename
 from mmpc.paths import URDF_DIR
 

@@ -21,7 +21,6 @@ comes with the first joint state published after the first fix.
 from __future__ import annotations
 
 import collections
-import time
 
 import numpy as np
 

@@ -37,7 +37,6 @@ away and its rows are switched off through their lower bounds (the controller, p
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import casadi as ca

@@ -422,7 +422,8 @@ class Nmpc:
             iterations=int(iterations), cost=float(cost),
             backend=self.backend.name, position_error_m=float(np.linalg.norm(p_meas - p_ref)),
             orientation_error=orientation_error_metric(R_meas, R_ref), predicted_p_world_ee=X[:, 0:3].copy(),
-            predicted_theta=X[:, 3:12].copy(), planned_controls=np.vstack([u_cmd, U[1:]]), clipped=clipped, u_violation=float(violation), cold_start=cold,
+            predicted_theta=X[:, 3:12].copy(), planned_controls=np.vstack([u_cmd, U[1:]]), clipped=clipped,
+            u_violation=float(violation), cold_start=cold,
             half_turn_seed=seeded, converged=converged, step_fraction=step_fraction,
             solve_time_s=time.perf_counter() - t0[0], solve_cpu_time_s=time.process_time() - t0[1])
 

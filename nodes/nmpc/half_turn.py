@@ -2,7 +2,8 @@
 
 Why: with E^theta = f(I) - f(R^T R_r) (eq. 14) and a scalar weight Q_theta, the orientation
 cost of a rotation R is 2 Q_theta (3 - tr(R^T R_r)) = 4 Q_theta (1 - cos angle) (the Euler
-prediction drifts off SO(3), which adds a little): a maximum when R_r is R turned by pi. Its gradient vanishes there, and turning either way about the error axis is
+prediction drifts off SO(3), which adds a little): a maximum when R_r is R turned by pi. Its gradient vanishes there, and
+turning either way about the error axis is
 a descent: the first optimum is not unique. From a zero first guess the solvers then pick a
 direction from round-off and the weak coupling with the position error, differently per
 backend and run, and the branch decides which joints run into their limits later: without

@@ -267,9 +267,9 @@ class NmpcOcp:
         if self.soft:
             lo, hi = self.box_lower_m, self.box_upper_m
             for k in range(N):
-                q_at = lambda a: X[k][12:19] + (a * tau) * U[k][3:10]        # the joints move on straight lines
+                q_at = lambda a: X[k][12:19] + (a * tau) * U[k][3:10]  # noqa: E731 - the joints move on straight lines
                 x_end = fns.dynamics(X[k], U[k], tau)                          # = x_{k+1} (hard defect)
-                s = lambda kind, j: S[k][self.slack_index(kind, j)]
+                s = lambda kind, j: S[k][self.slack_index(kind, j)]  # noqa: E731 - period k's slacks
                 # (15e) at M points of period k, the last one x_{k+1}: log det in nepers or det / eps
                 for j in range(1, M + 1):
                     stages.path(k, self.sing_scale * fns.singularity(q_at(j / M)) + s("singularity", j),

@@ -173,6 +173,13 @@ class PlannerCore:
         self.convergence.rearm()
         return ReferenceVerdict(True, self.goal.describe())
 
+    def set_obstacles(self, obstacles) -> None:
+        """The obstacle set the controller avoids from its next solve (``Nmpc.set_obstacles``)."""
+        set_obstacles = getattr(self.controller, "set_obstacles", None)
+        if set_obstacles is None:
+            raise ConfigError(f"planner: its controller ({type(self.controller).__name__}) cannot avoid obstacles")
+        set_obstacles(obstacles)
+
     # ------------------------------------------------------------------ the command's path
     def step(self, state: StateSnapshot, now_ns: int | None) -> PlannerStep | Skipped:
         """Act on one snapshot if it is due and fresh: solve and return the assessed command

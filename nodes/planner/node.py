@@ -69,6 +69,7 @@ class PlannerNode(Node):
 
     kind = "planner"
     Params = PlannerParams
+    _snapshot: StateSnapshot | None  # the newest state received (on_state), for the obstacles' clearance check
 
     # ------------------------------------------------------------------ declarations
     def setup(self) -> None:
@@ -271,8 +272,8 @@ class PlannerNode(Node):
     def _setup_obstacles(self, p: PlannerParams) -> None:
         self.obstacles = p.obstacle_set
         if self.obstacles:  # an Nmpc starts with none
-            self.core.controller.set_obstacles(self.obstacles)
-        self._snapshot: StateSnapshot | None = None  # the newest state: a new set must leave the robot room
+            self.core.set_obstacles(self.obstacles)
+        self._snapshot = None  # the newest state: a new set must leave the robot room
         self.out_obstacles = self.publish("obstacles/active")
         self.obstacles_in = self.subscribe("obstacles", depth=4, on_message=self.on_obstacles)
         self.report("obstacles", diag.OK, f"avoiding {obstacle_msgs.describe(self.obstacles)} (launch file)")
@@ -294,7 +295,7 @@ class PlannerNode(Node):
             new = obstacle_msgs.accept_markers(rx.msg, variant=self.params.variant,
                                                base_pose=None if s is None else s.base_pose,
                                                q=None if s is None else s.q)
-            self.core.controller.set_obstacles(new)
+            self.core.set_obstacles(new)
         except (MessageError, ConfigError) as exc:
             reason = f"{exc}; still avoiding {obstacle_msgs.describe(self.obstacles)}"
             self.log(f"{self.name}: obstacles refused: {reason}")

@@ -221,6 +221,7 @@ class ProgressSupervisor:
             self._window = _Window(s.stamp_ns, self.best_p_m, self.best_E)
             return events
         if self.phase == "recovering":
+            assert self._recovery_start_ns is not None  # set when the recovery began
             if s.stamp_ns - self._recovery_start_ns >= self._recovery_ns:
                 return [self._give_up(s, f"{self.reason}; the recovery (NMPC re-seeded cold) made no progress "
                                          f"in {self.params.recovery_s:g} s")]

@@ -76,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     zenoh_params = session_params_from_args(ZenohParams(), connect=args.connect, listen=args.listen,
                                             config_file=args.zenoh_config)
     ctx = NodeContext(instance=args.name or spec.kind, kind=spec.kind, robot=args.robot, timing=args.timing,
-                      seed=args.seed, wire=args.wire, domain_id=args.ros_domain_id, scenario=_json(args.scenario_json, "--scenario-json"), zenoh=zenoh_params)
+                      seed=args.seed, wire=args.wire, domain_id=args.ros_domain_id,
+                      scenario=_json(args.scenario_json, "--scenario-json"), zenoh=zenoh_params)
     if args.poll_s is not None:
         ctx.poll_s = args.poll_s
     if args.diagnostics_period_s is not None:

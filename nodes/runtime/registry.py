@@ -114,8 +114,8 @@ def graph_problems() -> list[str]:
         every = t.publisher in ("any", "every node")
         declared = {s.kind for s in NODES.values() if t.name in s.publishes}
         if every != (t.name in EVERY_NODE_PUBLISHES) or (declared and every):
-            problems.append(f"topic '{t.name}': publisher '{t.publisher}' in the table, but the runtime publishes "
-                            f"{'it from every node' if t.name in EVERY_NODE_PUBLISHES else 'it from ' + (', '.join(sorted(declared)) or 'no node')}")
+            by = "every node" if t.name in EVERY_NODE_PUBLISHES else (", ".join(sorted(declared)) or "no node")
+            problems.append(f"topic '{t.name}': publisher '{t.publisher}' in the table, but the runtime publishes it from {by}")
         elif not every and t.publisher in NODES and declared != {t.publisher}:
             problems.append(f"topic '{t.name}': the table says {t.publisher} publishes it, the node types declaring it "
                             f"are {sorted(declared) or 'none'}")

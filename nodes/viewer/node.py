@@ -7,7 +7,8 @@ Subscribes to every key of the robot (as the logger does, on either wire) and pa
 sample through unchanged to a Foxglove channel (``mmpc.viewer.core``): CDR payloads with
 their ``ros2msg`` schemas. Like the logger it fetches the latched samples published before
 it started (a ``get``; on the ros2 wire an AdvancedSubscriber with history per latched
-topic), and a client that subscribes to a latched topic later gets its last sample at once. Binds to 127.0.0.1 unless ``host`` says otherwise. Off by default in the
+topic), and a client that subscribes to a latched topic later gets its last sample at once.
+Binds to 127.0.0.1 unless ``host`` says otherwise. Off by default in the
 launch files (``nodes.viewer.enabled: false`` in ``common.yaml``).
 
 Diagnostics ``<instance>: view``: clients, channels, forwarded and skipped samples.
