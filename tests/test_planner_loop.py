@@ -46,6 +46,9 @@ def test_scenario_1_converges_through_the_multiprocess_loop(start_node, test_ses
     cmds = test_session.subscribe("cmd").drain()
     t0_ns = codec.time_to_ns(stats[0].msg.state_stamp)
     assert t_conv_s - t0_ns * 1e-9 <= SIM_LIMIT_S
+    # a command (and its stats) for every control instant up to the convergence, none skipped
+    assert min(len(cmds), len(stats)) >= max(2.0, t_conv_s / 0.15), \
+        f"{len(cmds)} commands, {len(stats)} solver_stats for {t_conv_s:.2f} s of sim time"
     # every command in U (|H u| <= omega_max, |qdot| <= qdot_max), one per control instant
     for rx in cmds:
         omega = ROBOT.H @ np.asarray(rx.msg.base_twist, float)
