@@ -268,9 +268,11 @@ def test_a_time_base_jumping_back_restarts_the_filter_and_the_stream_recovers():
     for k in range(n - 1):              # refused as before: one late sample is not a new time base
         assert est.on_joint_state(t0 + k * 10_000_000, *js, source=b"plant2") is None
     assert est.rejections[Rejection.STAMP] == n - 1 and est.time_base_resets == 0
+    assert est.take_events() == []
     t = t0 + (n - 1) * 10_000_000
     assert est.on_joint_state(t, *js, source=b"plant2") is None   # the n-th in a row: restart
     assert est.time_base_resets == 1 and "new time base" in est.last_reset
+    assert est.take_events() == [("reset", est.last_reset)] and est.take_events() == []  # said once, to the node
     assert est.stale and "no pose fix yet" in est.status()["message"]
     assert est.status()["values"]["time_base_resets"] == "1"
     # the new time base's fixes are fused (not "too old"), the pose is the new one

@@ -150,6 +150,7 @@ def test_watchdog_stops_every_motor_and_resumes(robot):
         run(sim, p.tau_s)     # silence > watchdog, then one control period
         assert sim.status()["watchdog.active"] is True
         assert sim.status()["watchdog.trips"] == 1
+        assert [kind for kind, _ in sim.gate.take_events()] == ["watchdog"] and sim.gate.take_events() == []
         np.testing.assert_allclose(sim.base_velocity, 0.0, atol=1e-6)
         np.testing.assert_allclose(sim.wheel_omega, 0.0, atol=1e-6)
         np.testing.assert_allclose(sim.arm_qdot, 0.0, atol=1e-4)

@@ -113,6 +113,7 @@ class Estimator:
         self._behind: tuple[object, int, int] | None = None  # (source, stamp, n) of the run of samples behind it
         self.time_base_resets = 0
         self.last_reset: str = ""
+        self.events: list[tuple[str, str]] = []  # what happened, for the node to announce: ("reset", why)
         self.max_lead_ns: int | None = None  # largest stamp - received_ns of an accepted joint state
 
     # ---------------------------------------------------------------- joint states
@@ -194,6 +195,12 @@ class Estimator:
         self._snapshot = None
         self.time_base_resets += 1
         self.last_reset = why
+        self.events.append(("reset", why))
+
+    def take_events(self) -> list[tuple[str, str]]:
+        """What happened since the last call (``reset``: the time base jumped, the filter restarted), oldest first."""
+        out, self.events = self.events, []
+        return out
 
     def _joint_index(self, names: tuple[str, ...]) -> np.ndarray | str:
         """Permutation taking the message's order to ``joint_names``, or a rejection reason."""

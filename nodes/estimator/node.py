@@ -70,7 +70,6 @@ class EstimatorNode(Node):
         self._was_stale: bool | None = None
         self._stale_announced = False
         self._status_level = diag.OK
-        self._resets_announced = 0
 
     def on_start(self) -> None:
         self.out_tf_static.put(messages.tf_static(self.tree, self.now_ns() or 0))
@@ -115,9 +114,8 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ reporting
     def _after_input(self) -> None:
-        if self.core.time_base_resets != self._resets_announced:
-            self._resets_announced = self.core.time_base_resets
-            self.emit_event("reset", self.core.last_reset)
+        for kind, detail in self.core.take_events():
+            self.emit_event(kind, detail)
         stale = self.core.stale
         if stale != self._was_stale:
             if stale and self.core.snapshots:          # not while starting: only once it has published

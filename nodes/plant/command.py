@@ -53,6 +53,7 @@ class CommandGate:
     watchdog_trips: int = 0
     watchdog_active: bool = False            # True while zero speeds are forced after silence
     last_trip_ns: int | None = None          # sim time of the step at which it last fired
+    events: list[tuple[str, int]] = field(default_factory=list)  # what happened, for the node: ("watchdog", t_ns)
 
     def submit(self, cmd: Command, now_ns: int, awaited_state_ns: int | None = None) -> str | None:
         """Accept ``cmd`` at sim time ``now_ns`` or return the reason (a key of REJECT_REASONS).
@@ -99,8 +100,14 @@ class CommandGate:
                 self.watchdog_active = True
                 self.watchdog_trips += 1
                 self.last_trip_ns = now_ns
+                self.events.append(("watchdog", now_ns))
             return None
         return self.last_applied
+
+    def take_events(self) -> list[tuple[str, int]]:
+        """What happened since the last call (the node announces it), oldest first."""
+        out, self.events = self.events, []
+        return out
 
     @property
     def rejected_total(self) -> int:

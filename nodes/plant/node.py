@@ -88,7 +88,6 @@ class PlantNode(Node):
         # it (the whole loop: estimator, planner, two hops each way), us, the recent ones
         self._loop_latency_us: collections.deque[float] = collections.deque(maxlen=2000)
         self._last_status = 0.0
-        self._reported_trips = 0
         self._reported_rejections = 0
 
     def _initial_state(self, p: PlantParams) -> InitialState:
@@ -166,7 +165,7 @@ class PlantNode(Node):
         return set(self.sim_params.lockstep_wait_for) <= self._alive
 
     def between_steps(self) -> None:
-        if self.sim.gate.watchdog_trips > self._reported_trips:
+        if self.sim.gate.events:
             # the watchdog fired in the step just taken: its event and WARN go out now, not at the
             # next status refresh (up to STATUS_PERIOD_S later) nor after the runtime's 0.1 s spacing
             self._refresh_status(force=True)
@@ -200,9 +199,8 @@ class PlantNode(Node):
         self._last_status = now
         st = self.sim.status()
         g = self.sim.gate
-        if g.watchdog_trips > self._reported_trips:
+        for _kind, _t_ns in g.take_events():  # the watchdog fired (its only event)
             self.emit_event("watchdog", f"no valid command for {self.sim_params.watchdog_ns * 1e-9:.3f}s: motors stopped")
-            self._reported_trips = g.watchdog_trips
         new_rejections = g.rejected_total - self._reported_rejections
         self._reported_rejections = g.rejected_total
         if g.watchdog_active:
