@@ -20,3 +20,11 @@ def test_suite_options_stay_with_their_suite():
     assert r.returncode == 0 and "mmpc bench --transport" in r.stdout and "--messages" in r.stdout
     r = subprocess.run(mmpc_command("bench", "--transport", "--no-such-option"), capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--no-such-option" in r.stderr
+
+
+def test_the_planner_core_bench_times_the_command_path_of_a_real_loop():
+    """mmpc bench --planner --core: it runs and its figures are ordered (no speed asserted)."""
+    from mmpc.tools import bench_planner_core
+
+    out = bench_planner_core.measure(periods=20, scenario=1)
+    assert out["periods"] == 10 and 0.0 < out["median_us"] <= out["p90_us"] <= out["p99_us"]
