@@ -93,7 +93,7 @@ class CommandGate:
     def hold(self, now_ns: int) -> Command | None:
         """The command to follow at ``now_ns`` (zero-order hold), or None: stop every motor
         (no command yet, or the watchdog: none valid for longer than ``watchdog_ns``)."""
-        if self.last_applied is None:
+        if self.last_applied is None or self.last_applied_at_ns is None:  # (set together in submit)
             return None
         if now_ns - self.last_applied_at_ns > self.watchdog_ns:
             if not self.watchdog_active:
