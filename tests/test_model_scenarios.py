@@ -104,3 +104,26 @@ def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_scenarios(tmp_path / "none.yaml")
     assert scenario_file("pedestal").name == "table1_pedestal.yaml"
+
+
+def test_one_resolution_of_a_nodes_start_and_goal():
+    """mmpc.model.scenarios.resolve_start / resolve_goal: the launch scenario, else the node's own, else Table 1's
+    (the launch scenario's id first); the plant, the planner and the launcher's obstacle check all use them."""
+    from mmpc.model.scenarios import resolve_goal, resolve_start
+
+    table = load_scenarios()
+    s3, s5 = table[3], table[5]
+    launch = {"id": 5, "initial_base_pose": [0.1, 0.2, 0.3], "initial_q": [0.0] * 7,
+              "reference_pose_zyx": [1.0, 0.5, 0.9, 0.0, 0.0, 0.0]}
+    assert resolve_start(launch, (9.0, 9.0, 0.0), [1.0] * 7, 3) == ((0.1, 0.2, 0.3), (0.0,) * 7)
+    assert resolve_start(None, (9.0, 9.0, 0.0), [1.0] * 7, 3) == ((9.0, 9.0, 0.0), (1.0,) * 7)
+    assert resolve_start({"id": 5}, None, None, 3)[0] == tuple(float(v) for v in s5.initial_base_pose)
+    assert resolve_start(None, None, None, 3)[1] == tuple(float(v) for v in s3.initial_q)
+    p, R, source = resolve_goal(launch, [1.2, 0.0, 1.0], (0.0, 0.0, 0.0), 3)
+    assert source == "params goal" and p.tolist() == [1.2, 0.0, 1.0] and np.allclose(R, np.eye(3))
+    p, R, source = resolve_goal(launch, None, None, 3)
+    assert source == "launch scenario 5" and p.tolist() == [1.0, 0.5, 0.9]
+    p, R, source = resolve_goal(None, None, None, 3)
+    assert source == "scenario 3" and np.array_equal(p, s3.p_ref) and np.array_equal(R, s3.R_ref)
+    with pytest.raises(ConfigError, match="unknown scenario 9"):
+        resolve_goal({"id": 9}, None, None, 3)

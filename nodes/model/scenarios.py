@@ -35,7 +35,7 @@ from mmpc.model.pose import rot_zyx
 from mmpc.model.variants import DEFAULT_VARIANT, VARIANTS
 from mmpc.paths import LAUNCH_DIR
 
-__all__ = ["Scenario", "load_scenarios", "scenario_file", "parse_number", "format_angle"]
+__all__ = ["Scenario", "load_scenarios", "scenario_file", "parse_number", "format_angle", "resolve_start", "resolve_goal"]
 
 SCENARIO_DIR = LAUNCH_DIR / "scenarios"
 _FIELDS = {"initial_ee_pose_zyx": 6, "reference_pose_zyx": 6, "initial_base_pose": 3, "initial_q": 7}
@@ -146,3 +146,46 @@ def load_scenarios(path: str | Path | None = None, variant: str = DEFAULT_VARIAN
                             initial_manipulability=None if m is None else parse_number(m, f"{where}.initial_manipulability"),
                             **values)
     return dict(sorted(out.items()))
+
+
+# --------------------------------------------------------------------------- one resolution of a node's scenario
+def _table_scenario(launch_scenario: dict | None, scenario: int, variant: str, who: str) -> Scenario:
+    """Table 1's scenario: the launch scenario's ``id`` (or ``scenario``), else the node's own ``scenario``."""
+    sc = launch_scenario or {}
+    number = int(sc.get("id", sc.get("scenario", scenario)))
+    scenarios = load_scenarios(variant=variant)
+    if number not in scenarios:
+        raise ConfigError(f"{who}: unknown scenario {number} (expected one of {sorted(scenarios)})")
+    return scenarios[number]
+
+
+def resolve_start(launch_scenario: dict | None, initial_base_pose, initial_q, scenario: int,
+                  variant: str = DEFAULT_VARIANT, who: str = "plant") -> tuple[tuple[float, float, float], tuple[float, ...]]:
+    """Where the robot starts, (x_m, y_m, yaw_rad) and q (rad): the launch file's scenario, else the
+    node's own pose and q, else Table 1's scenario (the launch scenario's id, else ``scenario``)."""
+    sc = {k: v for k, v in (launch_scenario or {}).items() if v is not None}
+    if "initial_base_pose" in sc and "initial_q" in sc:
+        pose, q = sc["initial_base_pose"], sc["initial_q"]
+    elif initial_base_pose is not None:
+        pose, q = initial_base_pose, initial_q
+    else:
+        s = _table_scenario(sc, scenario, variant, who)
+        pose, q = s.initial_base_pose, s.initial_q
+    x, y, yaw = (float(v) for v in pose)
+    return (x, y, yaw), tuple(float(v) for v in q)
+
+
+def resolve_goal(launch_scenario: dict | None, goal_p_world_m, goal_zyx_rad, scenario: int,
+                 variant: str = DEFAULT_VARIANT, who: str = "planner param 'scenario'") -> tuple[np.ndarray, np.ndarray, str]:
+    """The first goal of ``ee_link``, (p_world_ee m, R_world_ee, where it came from): the node's own
+    goal, else the launch file's scenario reference, else Table 1's scenario's."""
+    if goal_p_world_m is not None:
+        return np.asarray(goal_p_world_m, float), rot_zyx(*goal_zyx_rad), "params goal"
+    sc = {k: v for k, v in (launch_scenario or {}).items() if v is not None}
+    if "reference_pose_zyx" in sc:
+        pose = [parse_number(v, "scenario.reference_pose_zyx") for v in sc["reference_pose_zyx"]]
+        if len(pose) != 6:
+            raise ConfigError(f"launch scenario: reference_pose_zyx has {len(pose)} numbers (expected 6)")
+        return np.asarray(pose[:3], float), rot_zyx(*pose[3:]), f"launch scenario {sc.get('id', '')}".strip()
+    s = _table_scenario(sc, scenario, variant, who)
+    return s.p_ref, s.R_ref, f"scenario {s.id}"

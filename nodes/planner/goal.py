@@ -13,10 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mmpc.errors import ConfigError
 from mmpc.model.metrics import within_thresholds
-from mmpc.model.pose import project_so3, rot_from_quat, rot_zyx, vec9, zyx_from_rot
-from mmpc.model.scenarios import load_scenarios, parse_number
+from mmpc.model.pose import project_so3, rot_from_quat, vec9, zyx_from_rot
+from mmpc.model.scenarios import resolve_goal
 from mmpc.planner.params import PlannerParams, ReferenceChecks
 
 __all__ = ["Goal", "ReferenceVerdict", "check_reference", "box_violation", "goal_from_params", "stage_cost",
@@ -89,21 +88,12 @@ def check_reference(p_world_ee, R_world_ee, quat_xyzw, frame_id: str, checks: Re
 
 
 def goal_from_params(params: PlannerParams, launch_scenario: dict | None = None) -> Goal:
-    """The first goal: ``params.goal``, else the launch file's scenario, else Table 1's ``params.scenario``."""
-    if params.goal is not None:
-        return Goal(np.asarray(params.goal.p_world_m, float), rot_zyx(*params.goal.zyx_rad), "params goal", 0)
-    sc = {k: v for k, v in (launch_scenario or {}).items() if v is not None}
-    if "reference_pose_zyx" in sc:
-        pose = [parse_number(v, "scenario.reference_pose_zyx") for v in sc["reference_pose_zyx"]]
-        if len(pose) != 6:
-            raise ConfigError(f"launch scenario: reference_pose_zyx has {len(pose)} numbers (expected 6)")
-        return Goal(np.asarray(pose[:3], float), rot_zyx(*pose[3:]), f"launch scenario {sc.get('id', '')}".strip(), 0)
-    number = int(sc.get("id", sc.get("scenario", params.scenario)))
-    scenarios = load_scenarios(variant=params.variant)
-    if number not in scenarios:
-        raise ConfigError(f"planner param 'scenario': unknown scenario {number} (expected one of {sorted(scenarios)})")
-    s = scenarios[number]
-    return Goal(s.p_ref, s.R_ref, f"scenario {number}", 0)
+    """The first goal: ``params.goal``, else the launch file's scenario, else Table 1's ``params.scenario``
+    (:func:`mmpc.model.scenarios.resolve_goal`, the one resolution)."""
+    g = params.goal
+    p, R, source = resolve_goal(launch_scenario, None if g is None else g.p_world_m, None if g is None else g.zyx_rad,
+                                params.scenario, params.variant)
+    return Goal(p, R, source, 0)
 
 
 def stage_cost(p_world_ee, R_world_ee, goal: Goal, Q_p: float = 2.0, Q_theta: float = 15.0) -> float:

@@ -94,14 +94,10 @@ class InitialState:
     @classmethod
     def from_scenario(cls, number: int, variant: str = "paper") -> "InitialState":
         """The stored initial configuration of Table 1's scenario ``number`` (mmpc.model.scenarios)."""
-        from mmpc.model.scenarios import load_scenarios
+        from mmpc.model.scenarios import resolve_start
 
-        scenarios = load_scenarios(variant=variant)
-        if number not in scenarios:
-            raise ConfigError(f"plant: unknown scenario {number}; expected one of {sorted(scenarios)}")
-        s = scenarios[number]
-        x, y, yaw = (float(v) for v in s.initial_base_pose)
-        return cls(x, y, yaw, tuple(float(v) for v in s.initial_q))
+        (x, y, yaw), q = resolve_start(None, None, None, number, variant)
+        return cls(x, y, yaw, q)
 
 
 @dataclass

@@ -36,6 +36,7 @@ import time
 import numpy as np
 
 from mmpc.errors import MessageError
+from mmpc.model.scenarios import resolve_start
 from mmpc.msgs import codec, topics
 from mmpc.msgs import obstacles as obstacle_msgs
 from mmpc.plant import wire
@@ -91,16 +92,10 @@ class PlantNode(Node):
         self._reported_rejections = 0
 
     def _initial_state(self, p: PlantParams) -> InitialState:
-        """The launch file's scenario, else the params' pose and q, else the params' scenario."""
-        sc = self.ctx.scenario or {}
-        if "initial_base_pose" in sc and "initial_q" in sc:
-            x, y, yaw = (float(v) for v in sc["initial_base_pose"])
-            return InitialState(x, y, yaw, tuple(float(v) for v in sc["initial_q"]))
-        if p.initial_base_pose is not None:
-            x, y, yaw = (float(v) for v in p.initial_base_pose)
-            return InitialState(x, y, yaw, tuple(float(v) for v in p.initial_q))
-        number = sc.get("id", sc.get("scenario", p.scenario))
-        return InitialState.from_scenario(int(number), p.variant)
+        """The launch file's scenario, else the params' pose and q, else the params' scenario
+        (:func:`mmpc.model.scenarios.resolve_start`, the one resolution)."""
+        (x, y, yaw), q = resolve_start(self.ctx.scenario, p.initial_base_pose, p.initial_q, p.scenario, p.variant)
+        return InitialState(x, y, yaw, q)
 
     def on_start(self) -> None:
         # the URDF the rest of the system models (base_link as root; the planar joints are

@@ -306,27 +306,23 @@ def _check_obstacles_leave_room(top: str, obstacles: tuple[Obstacle, ...], plann
     Table 1 scenario), the goal the planner's (its params' goal, else the launch scenario's
     reference, else its params' Table 1 scenario)."""
     from mmpc.model.clearance import obstacle_set_problem
-    from mmpc.model.scenarios import load_scenarios
+    from mmpc.model.scenarios import resolve_goal, resolve_start
     from mmpc.model.variants import DEFAULT_VARIANT
 
     params = {n.kind: n.params for n in planned}
     plant, planner = params.get("plant"), params.get("planner")
     variant = (plant or planner or {}).get("variant") or (scenario or {}).get("robot_variant") or DEFAULT_VARIANT
+    start = goal = None  # as the nodes resolve them (mmpc.model.scenarios): one rule
     sc = scenario or {}
-    start = goal = None
-    if "initial_base_pose" in sc and "initial_q" in sc:
-        start = (sc["initial_base_pose"], sc["initial_q"])
-    elif plant is not None and plant.get("initial_base_pose") is not None:
-        start = (plant["initial_base_pose"], plant["initial_q"])
-    elif plant is not None:
-        s = load_scenarios(variant=variant)[int(plant.get("scenario", 1))]
-        start = (s.initial_base_pose, s.initial_q)
-    if planner is not None and planner.get("goal") is not None:
-        goal = planner["goal"]["p_world_m"]
-    elif "reference_pose_zyx" in sc:
-        goal = sc["reference_pose_zyx"][:3]
-    elif planner is not None:
-        goal = load_scenarios(variant=variant)[int(planner.get("scenario", 1))].p_ref
+    if plant is not None or ("initial_base_pose" in sc and "initial_q" in sc):
+        plant = plant or {}
+        start = resolve_start(scenario, plant.get("initial_base_pose"), plant.get("initial_q"),
+                              int(plant.get("scenario", 1)), variant, who=f"{top}: plant")
+    if planner is not None or "reference_pose_zyx" in sc:
+        planner = planner or {}
+        g = planner.get("goal") or {}
+        goal = resolve_goal(scenario, g.get("p_world_m"), g.get("zyx_rad", (0.0, 0.0, 0.0)),
+                            int(planner.get("scenario", 1)), variant, who=f"{top}: planner")[0]
     if start is not None:
         problem = obstacle_set_problem(obstacles, variant, base_pose=start[0], q=start[1], where="the robot's start")
         if problem:
