@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mmpc.model import frames
+
 __all__ = ["add_arguments", "run", "bench_latency"]
 
 
@@ -62,6 +64,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stack", action="store_true",
                         help="measure the real stack (launch_configs/realtime.yaml, scenario 1 to convergence) instead")
     parser.add_argument("--out", default=None, help="--stack: where the run's log goes (default: a temporary folder)")
+    parser.add_argument("--core", action="store_true",
+                        help="instead: the planner's Python before the command's put, in process (bench_planner_core; "
+                             "with --compare REV, --rounds N)")
+    parser.add_argument("--compare", metavar="REV", default=None, help="--core: also measure the tree at git revision REV")
+    parser.add_argument("--rounds", type=int, default=5, help="--core: rounds a tree, alternating (default 5)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -81,7 +88,7 @@ def _state_msg(robot, stamp_ns: int, base_pose, q):
     from mmpc.msgs import codec
 
     p, R = robot.fk_world_ee(base_pose, q)
-    return codec.new("mmpc_msgs/msg/RobotState", header=codec.header(stamp_ns, "odom"),
+    return codec.new("mmpc_msgs/msg/RobotState", header=codec.header(stamp_ns, frames.ODOM_FRAME),
                      base_pose=np.asarray(base_pose, float), base_covariance=np.zeros(9), q=np.asarray(q, float),
                      qdot=np.zeros(7), p_world_ee=p, theta_world_ee=vec9(R))
 
@@ -133,7 +140,7 @@ def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = N
                 u, qdot = np.zeros(3), np.zeros(7)
                 published: dict[int, int] = {}  # snapshot stamp -> its publication (source timestamp), ns
                 solve_by_stamp: dict[int, tuple[float, int]] = {}
-                ping = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, "base_link"))
+                ping = codec.new("mmpc_msgs/msg/Command", header=codec.header(0, frames.BASE_FRAME))
                 answered = 0  # commands received
                 ticks_since_cmd = 0  # snapshots sent since the last command arrived
                 t_tick = time.monotonic()
@@ -286,6 +293,9 @@ def _planner_latency_figures(diag_in) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.core:
+        from mmpc.tools import bench_planner_core
+        return bench_planner_core.run(args)
     if args.stack:
         return _run_stack(args)
     out = bench_latency(args.periods, args.scenario, args.backend, args.poll_s, args.warmup, args.timing, args.stream_hz)
