@@ -7,7 +7,9 @@
 Each solve is warm started from the previous solution shifted by one stage. A reference that
 moves by more than ``reference_jump_m`` / ``reference_jump_rad`` (or :meth:`Nmpc.reset`)
 starts cold: the measured state repeated, zero controls, and the half-turn seed of
-:mod:`mmpc.nmpc.half_turn` when the reference is about a half turn away.
+:mod:`mmpc.nmpc.half_turn` when the reference is about a half turn away. A :class:`Preview`
+(one reference a stage, r(t_k + j tau) of a trajectory, issue 17) moves continuously and
+never counts as such a jump.
 
 Failure handling (``result.fallback``):
 - ``none``: the solver's first control, checked against U (|H u|_inf <= omega_max,
@@ -40,7 +42,7 @@ from mmpc.nmpc.config import NmpcConfig
 from mmpc.nmpc.half_turn import half_turn_controls, half_turn_direction
 from mmpc.nmpc.ocp import NmpcOcp
 
-__all__ = ["Nmpc", "MeasuredState", "Reference", "NmpcResult", "Fallback", "integrate_base_pose"]
+__all__ = ["Nmpc", "MeasuredState", "Reference", "Preview", "NmpcResult", "Fallback", "integrate_base_pose"]
 
 Fallback = Literal["none", "shifted", "zero"]
 
@@ -73,6 +75,14 @@ class MeasuredState:
 class Reference:
     p_world_ee: np.ndarray   # (3,) m
     R_world_ee: np.ndarray   # (3, 3)
+
+
+@dataclass(frozen=True)
+class Preview:
+    """One reference a stage, r_0..r_N (a trajectory sampled at t_k + j tau): the OCP's cost (13)
+    weighs stage k's error against r_k. Continuous in time: never a reference jump."""
+    p_world_ee: np.ndarray   # (N+1, 3) m
+    R_world_ee: np.ndarray   # (N+1, 3, 3)
 
 
 @dataclass(frozen=True)
@@ -180,12 +190,13 @@ class Nmpc:
 
     def _solve(self, measured: MeasuredState, reference, t0: tuple[float, float]) -> NmpcResult:
         cfg, ocp = self.config, self.ocp
-        p_ref, R_ref = _reference(reference)
+        P_ref, R_refs = _reference_stages(reference, self.N + 1)   # (N+1, 3), (N+1, 3, 3)
         x_hat = _state(measured)
-        if x_hat is None or p_ref is None:
+        if x_hat is None or P_ref is None:
             return self._zero_result(t0, Status.BAD_INPUT, "measured state or reference not finite / wrong size",
                                      measured, reference)
-        cold = not self._warm or self._reference_moved(p_ref, R_ref)
+        p_ref, R_ref = P_ref[0], R_refs[0]                          # the reference now (stage 0)
+        cold = not self._warm or (not isinstance(reference, Preview) and self._reference_moved(p_ref, R_ref))
         self._ref = (p_ref, R_ref)
         seeded = False
         if cold:
@@ -200,7 +211,7 @@ class Nmpc:
         if ocp.collision is not None:   # broad phase: the nearest candidate rows over the first guess
             X_guess, _ = ocp.unpack(self._w)
             collision_params = ocp.collision.select(X_guess, self._obstacles)
-        p = ocp.parameters(p_ref, R_ref, collision_params)
+        p = ocp.parameters(P_ref, R_refs, collision_params)
         budget = cfg.time_budget_s
         out = self.backend.solve(self._w, self._lam_g, self._lam_w, self._lbw, self._ubw, p, budget)
         status, text = out.status, out.status_text
@@ -479,16 +490,28 @@ def _state(measured: MeasuredState) -> np.ndarray | None:
     return x if np.all(np.isfinite(x)) else None
 
 
-def _reference(reference) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _reference_stages(reference, n: int | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(P (n, 3), R (n, 3, 3)) of a Reference, a Preview or a (p, R) pair (one pose: every stage);
+    (None, None) if not finite or of a wrong size. n None: as many stages as given."""
     try:
-        if isinstance(reference, Reference):
+        if isinstance(reference, (Reference, Preview)):
             p, R = reference.p_world_ee, reference.R_world_ee
         else:
             p, R = reference
-        p = np.asarray(p, float).reshape(3)
-        R = np.asarray(R, float).reshape(3, 3)
+        P = np.asarray(p, float).reshape(-1, 3)
+        Rs = np.asarray(R, float).reshape(-1, 3, 3)
     except (TypeError, ValueError):
         return None, None
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+    if P.shape[0] != Rs.shape[0] or (n is not None and P.shape[0] not in (1, n)):
         return None, None
-    return p, R
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(Rs))):
+        return None, None
+    if n is not None and P.shape[0] == 1:
+        P, Rs = np.repeat(P, n, axis=0), np.repeat(Rs, n, axis=0)
+    return P, Rs
+
+
+def _reference(reference) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The reference now (stage 0): (p (3,), R (3, 3)), or (None, None)."""
+    P, Rs = _reference_stages(reference, None)
+    return (None, None) if P is None else (P[0], Rs[0])

@@ -10,9 +10,10 @@
 
 x is the prediction state of eq. (11) (``mmpc.model.prediction``: p_world_ee, theta =
 f(R_world_ee), q, base yaw; 20 numbers), u the control (base twist, joint speeds; 10), s the
-slacks of stage k's soft rows. The parameter p = [p_ref (3), f(R_ref) (9), obstacle slots]
-holds the reference and the obstacles, set before each solve; the measured state x_hat enters
-through the bounds of x_0.
+slacks of stage k's soft rows. The parameter p = [r_0, ..., r_N, obstacle slots], r_k = [p_ref,k
+(3), f(R_ref,k) (9)], holds one reference a stage (the preview of a trajectory, issue 17; a set
+point is the same pose at every stage) and the obstacles, set before each solve; the measured
+state x_hat enters through the bounds of x_0.
 
 **Soft state rows** (``soft_constraints``, issue 18): each state row is scaled to O(1)
 (log det(J J^T) in nepers, or det / eps; distances and the box in cm) and softened,
@@ -63,7 +64,7 @@ from mmpc.nmpc.config import NmpcConfig
 
 __all__ = ["NmpcOcp", "NP_REF", "ldl_pivots", "StageFunctions"]
 
-NP_REF = 12  # parameters of the reference: p_ref (3), f(R_ref) (9)
+NP_REF = 12  # parameters of the reference of one stage: p_ref (3), f(R_ref) (9); N+1 of them
 _INF = np.inf
 
 
@@ -122,7 +123,8 @@ class NmpcOcp:
                                            config.collision_self_margin_m,
                                            config.collision_rows_self, config.collision_rows_world,
                                            config.collision_rows_footprint)
-        self.np = NP_REF + (self.collision.n_params if self.collision is not None else 0)
+        self.np_ref = NP_REF * (N + 1)                 # the references of stages 0..N
+        self.np = self.np_ref + (self.collision.n_params if self.collision is not None else 0)
         # slacks per stage: one per (row kind, point of the period)
         M, Mc = config.singularity_substeps, config.collision_substeps
         keys: list[tuple[str, int]] = []
@@ -180,9 +182,14 @@ class NmpcOcp:
         return w
 
     def parameters(self, p_ref: np.ndarray, R_ref: np.ndarray, collision_params: np.ndarray | None = None) -> np.ndarray:
-        """p = [p_ref, f(R_ref) (eq. 4: the columns of R_ref stacked), the collision rows' parameters
-        (``CollisionRows.select``: the broad phase's choice; if None, the first self rows, no obstacle)]."""
-        ref = np.concatenate([np.asarray(p_ref, float).reshape(3), np.asarray(R_ref, float).reshape(9, order="F")])
+        """p = [r_0, ..., r_N, the collision rows' parameters], r_k = [p_ref,k, f(R_ref,k)] (eq. 4: the
+        columns stacked). ``p_ref`` (3,) and ``R_ref`` (3, 3) are a set point (the same at every stage),
+        (N+1, 3) and (N+1, 3, 3) one pose a stage. Collision parameters: ``CollisionRows.select``'s
+        (the broad phase's choice); if None, the first self rows, no obstacle."""
+        n = self.N + 1
+        P = np.broadcast_to(np.asarray(p_ref, float).reshape(-1, 3), (n, 3))
+        R = np.broadcast_to(np.asarray(R_ref, float).reshape(-1, 3, 3), (n, 3, 3))
+        ref = np.concatenate([P, R.transpose(0, 2, 1).reshape(n, 9)], axis=1).reshape(-1)  # row k: [p_k, f(R_k)]
         col = self.collision
         if col is None:
             return ref
@@ -212,12 +219,12 @@ class NmpcOcp:
         """J of eq. (13), with E^theta of eq. (14), + the slacks' exact penalty. Affine residuals and a
         quadratic penalty: the Hessian is Gauss-Newton exactly."""
         cfg, N = self.config, self.N
-        p_ref, R_ref = p[0:3], ca.reshape(p[3:12], 3, 3)
         Qp, Qth, Sp, Sth, R = (ca.DM(d) for d in (cfg.Q_p_diag, cfg.Q_theta_diag, cfg.S_p_diag,
                                                    cfg.S_theta_diag, cfg.R_diag))
         f_I = ca.vec(ca.DM.eye(3))
 
-        def errors(x):
+        def errors(x, k):                                                    # against stage k's reference
+            p_ref, R_ref = p[NP_REF * k:NP_REF * k + 3], ca.reshape(p[NP_REF * k + 3:NP_REF * (k + 1)], 3, 3)
             s = PredictionState.unpack(x)
             e_p = s.p_world_ee - p_ref                                       # E^p = p - p_r
             e_th = f_I - ca.vec(ca.mtimes(s.R_world_ee.T, R_ref))            # (15) E^theta = f(I) - f(R^T R_r)
@@ -226,13 +233,13 @@ class NmpcOcp:
         J = 0
         rho = ca.DM(self.slack_penalties) if self.NS else None
         for k in range(N):                                                   # stages k .. k+N-1
-            e_p, e_th = errors(w[self.x_slice(k)])
+            e_p, e_th = errors(w[self.x_slice(k)], k)
             u = w[self.u_slice(k)]
             J += ca.dot(Qp * e_p, e_p) + ca.dot(Qth * e_th, e_th) + ca.dot(R * u, u)
             if self.NS:
                 s = w[self.s_slice(k)]
                 J += ca.dot(rho, s) + 0.5 * cfg.slack_hessian * ca.dot(s, s)   # exact penalty rho |s|_1, s >= 0
-        e_p, e_th = errors(w[self.x_slice(N)])
+        e_p, e_th = errors(w[self.x_slice(N)], N)
         J += ca.dot(Sp * e_p, e_p) + ca.dot(Sth * e_th, e_th)               # J_f, the terminal cost
         return J
 
@@ -256,7 +263,7 @@ class NmpcOcp:
         col = self.collision
         if col is not None:
             n_s = col.k_self * col.n_self
-            S_self, P_world = p[NP_REF:NP_REF + n_s], p[NP_REF + n_s:]
+            S_self, P_world = p[self.np_ref:self.np_ref + n_s], p[self.np_ref + n_s:]
         M, Mc = cfg.singularity_substeps, cfg.collision_substeps
         # --- dynamics (15b): multiple shooting, x_{k+1} = f_mm(x_k, u_k), eq. (11)
         for k in range(N):
