@@ -89,6 +89,15 @@ _ROWS = [
           "the goal the planner pursues (its first, then each accepted `reference`), ee_link in odom; "
           "latched: a `get` returns the goal in force (its version: the `goal ... goal=<n>` event)",
           subscribers=("logger", "viewers", "`mmpc goal`"), latched=True),
+    Topic("trajectory", "nav_msgs/msg/Path", "user / launcher", "on change",
+          "an end-effector trajectory to track (issue 17): the waypoints of ee_link in odom, each pose stamped "
+          "with its time on the graph's clock (a first stamp of 0: relative, from the planner's next instant); "
+          "it replaces the goal, its last pose the goal once over (mmpc.msgs.trajectory); latched; the planner "
+          "answers on `events` (`trajectory ... goal=<n>` or `trajectory_rejected <reason>`)",
+          subscribers=("planner", "logger"), latched=True),
+    Topic("trajectory/active", "nav_msgs/msg/Path", "planner", "when a trajectory starts",
+          "the trajectory the planner tracks, sampled every 0.05 s with absolute stamps (what `mmpc report` "
+          "judges the tracking against); latched", subscribers=("logger", "viewers", "`mmpc report`"), latched=True),
     Topic("obstacles", "visualization_msgs/msg/MarkerArray", "user / launcher", "on change",
           "a new obstacle set, e.g. from `mmpc obstacles FILE.yaml` (one CUBE, SPHERE or CYLINDER marker "
           "each, ns = name, frame odom; the whole set: it replaces the last, an empty array clears it; "

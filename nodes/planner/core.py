@@ -59,6 +59,7 @@ from mmpc.nmpc.closed_loop import integrate_base_pose
 from mmpc.nmpc.controller import Fallback, MeasuredState, Nmpc, NmpcResult
 from mmpc.planner.params import PlannerParams
 from mmpc.planner.progress import HELD_STATUS, HELD_TEXT, ProgressEvent, ProgressSample, ProgressSupervisor
+from mmpc.planner.tracking import Tracking
 
 __all__ = ["PlannerCore", "Goal", "StateSnapshot", "ReferenceVerdict", "Skipped", "PlannerStep", "Controller",
            "EARLY_FRACTION_OF_TAU", "HELD_STATUS", "stage_cost"]
@@ -229,6 +230,13 @@ class PlannerCore:
         self.build_time_s = time.perf_counter() - t0
         self.goal = first_goal if first_goal is not None else goal_from_params(params)
         self._check_goal_in_box(self.goal)
+        # trajectory tracking (issue 17, mmpc.planner.tracking): the reference of each period
+        self.tracking = Tracking(params.tracking, params.tau_s, params.nmpc.horizon)
+        trajectory = params.trajectory_plan
+        if trajectory is not None:   # its last pose is the goal once it is over
+            self.tracking.follow(trajectory, delay_s=params.tracking.start_s)
+            self.goal = Goal(trajectory.p_world_ee[-1].copy(), trajectory.R_world_ee[-1].copy(),
+                             f"trajectory, {trajectory.describe()}", self.goal.version)
         # bookkeeping
         self.next_instant_ns: int | None = None
         self.last_acted_ns: int | None = None
@@ -285,6 +293,21 @@ class PlannerCore:
         if outside:
             return self._reject(outside)
         self.goal = Goal(p.copy(), R, source, self.goal.version + 1)
+        self.tracking.stop()
+        self.references_accepted += 1
+        self.converged = False
+        self._below_since_ns = None
+        return ReferenceVerdict(True, self.goal.describe())
+
+    def set_trajectory(self, trajectory, t0_ns: int | None = None, source: str = "trajectory topic") -> ReferenceVerdict:
+        """Track a checked :class:`~mmpc.model.trajectory.Trajectory` from ``t0_ns`` (None: the next
+        instant); its last pose becomes the goal (a new version), reached once it is over."""
+        outside = self._box_violation(trajectory.p_world_ee[-1])
+        if outside:
+            return self._reject(outside)
+        self.tracking.follow(trajectory, t0_ns)
+        self.goal = Goal(trajectory.p_world_ee[-1].copy(), trajectory.R_world_ee[-1].copy(),
+                         f"{source}, {trajectory.describe()}", self.goal.version + 1)
         self.references_accepted += 1
         self.converged = False
         self._below_since_ns = None
@@ -362,7 +385,7 @@ class PlannerCore:
         if self.progress.holds(self.goal.version):  # gave up on this goal: at rest, a zero command each period, no solve
             return self._held_step(state, R_meas)
         measured, ahead_s = self.compensated(self._measured(state, R_meas), state.stamp_ns)
-        result = self.controller.solve(measured, (self.goal.p_world_ee, self.goal.R_world_ee))
+        result = self.controller.solve(measured, self.tracking.reference(state.stamp_ns, self.goal))
         return self._step_from(state, R_meas, result, ahead_s)
 
     def expected_latency_s(self) -> float:
@@ -398,8 +421,12 @@ class PlannerCore:
         if step.assessed:
             return step
         p_meas = np.asarray(step.p_world_ee_measured, float)
-        e_pos = float(np.linalg.norm(p_meas - self.goal.p_world_ee))
-        e_rot = orientation_error_metric(step.R_world_ee_measured, self.goal.R_world_ee)
+        p_ref, R_ref = self.tracking.pose(step.state_stamp_ns, self.goal)   # r(t_k) while a trajectory runs
+        e_pos = float(np.linalg.norm(p_meas - p_ref))
+        e_rot = orientation_error_metric(step.R_world_ee_measured, R_ref)
+        if self.tracking.moving(step.state_stamp_ns):   # convergence and progress wait for its end
+            return dataclasses.replace(step, position_error_m=e_pos, orientation_error=e_rot, converged=self.converged,
+                                       assessed=True)
         newly = self._update_convergence(step.state_stamp_ns, e_pos, e_rot)
         events = tuple(self.progress.update(ProgressSample(
             stamp_ns=step.state_stamp_ns, position_error_m=e_pos, orientation_error=e_rot,

@@ -22,6 +22,11 @@ Declared in one place (``setup``):
   and reported on the ``state`` status;
 - ``goal/active`` (PoseStamped in odom, latched): the goal being pursued, at start and on
   each accepted change (a ``get`` on it returns the goal in force);
+- trajectories (issue 17, :mod:`mmpc.planner.tracking`): the params' ``trajectory`` from the first
+  instant (+ ``tracking.start_s``); ``trajectory`` (latched nav_msgs/Path, :mod:`mmpc.msgs.trajectory`)
+  replaces the goal with a new one when well formed and within the box and U (event
+  ``trajectory <goal> goal=<version>``), else ``trajectory_rejected <reason>``; the trajectory in
+  force is published, latched, on ``trajectory/active`` (sampled, absolute stamps) once it starts;
 - parameters: :class:`mmpc.planner.params.PlannerParams`.
 - obstacles: the NMPC avoids the params' set (the launch file's ``obstacles:``) from the start;
   ``obstacles`` (latched MarkerArray, :mod:`mmpc.msgs.obstacles`) replaces it from the next
@@ -50,6 +55,7 @@ import numpy as np
 
 from mmpc.errors import ConfigError, MessageError
 from mmpc.msgs import obstacles as obstacle_msgs
+from mmpc.msgs import trajectory as trajectory_msgs
 from mmpc.planner import messages
 from mmpc.planner.core import PlannerCore, PlannerStep, Skipped, StateSnapshot, goal_from_params
 from mmpc.planner.params import PlannerParams
@@ -86,6 +92,8 @@ class PlannerNode(Node):
         self.out_path = self.publish("predicted_path")
         self.out_goal = self.publish("goal/active")
         self.reference_in = self.subscribe("reference", depth=16, on_message=self.on_reference)
+        self.out_trajectory = self.publish("trajectory/active")
+        self.trajectory_in = self.subscribe("trajectory", depth=4, on_message=self.on_trajectory)
         self.state_in = self.subscribe("robot_state", depth=64, on_message=self.on_state)
         self.every(p.tau_s, self.on_tick)
         self._setup_obstacles(p)
@@ -118,6 +126,34 @@ class PlannerNode(Node):
             self.log(f"{self.name}: {verdict.reason}")
             self.emit_event("goal_rejected", verdict.reason)
             self._report_now("goal", diag.WARN, verdict.reason)
+
+    def on_trajectory(self, rx: Received) -> None:
+        """A trajectory to track (checked like the params' one: the box, the speeds within U)."""
+        p = self.params
+        try:
+            traj, t0_ns = trajectory_msgs.trajectory_from_path(rx.msg)
+            traj.check(*p.nmpc.ee_box_backed_off_m, self._trajectory_limits(),
+                       box_name="the OCP's end-effector box (backed off)")
+        except (MessageError, ConfigError) as exc:
+            verdict_text = f"trajectory rejected: {exc}; keeping the goal {self.core.goal.describe()}"
+            self.core.references_rejected += 1
+        else:
+            verdict = self.core.set_trajectory(traj, t0_ns)
+            if verdict.accepted:
+                self.log(f"{self.name}: new trajectory, goal {verdict.reason}")
+                self.emit_event("trajectory", f"{traj.describe()} goal={self.core.goal.version}")
+                self._announce_goal()
+                self._report_now("goal", diag.OK, f"tracking a trajectory, then goal {verdict.reason}")
+                return
+            verdict_text = verdict.reason
+        self.log(f"{self.name}: {verdict_text}")
+        self.emit_event("trajectory_rejected", verdict_text)
+        self._report_now("goal", diag.WARN, verdict_text)
+
+    def _trajectory_limits(self):
+        from mmpc.model.trajectory import TrajectoryLimits
+
+        return TrajectoryLimits.from_robot(self.core.robot)
 
     def on_state(self, rx: Received) -> None:
         rx = self.state_in.latest() or rx  # act on the newest snapshot waiting
@@ -155,6 +191,9 @@ class PlannerNode(Node):
         self.out_path.put(messages.path_msg(step, stamp_ns, self.tau_ns))
         self._emit_events(step)
         self._report_step(step)
+        announced = self.core.tracking.take_announcement()   # a trajectory just started: trajectory/active
+        if announced is not None:
+            self.out_trajectory.put(trajectory_msgs.path_msg(*announced))
 
     def _emit_events(self, step: PlannerStep) -> None:
         """``converged`` and the progress supervision's events of this step, and the ``progress`` status."""

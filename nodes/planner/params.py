@@ -18,6 +18,7 @@ from mmpc.model.obstacles import Obstacle, parse_obstacles
 from mmpc.model.variants import DEFAULT_VARIANT, check_variant
 from mmpc.nmpc.config import NmpcConfig
 from mmpc.planner.progress import ProgressParams
+from mmpc.planner.tracking import TrackingParams, trajectory_from_params
 
 __all__ = ["PlannerParams", "GoalPose", "ConvergenceParams", "ReferenceChecks", "ProgressParams"]
 
@@ -84,6 +85,9 @@ class PlannerParams:
                                            # wait for the plant's next physics step (half of 1/240 s)
     obstacles: tuple[dict[str, Any], ...] = ()  # the first obstacle set (mmpc.model.obstacles; a launch file's
                                            # top-level `obstacles:`, handed here by the launcher); `obstacles` replaces it
+    trajectory: dict[str, Any] | None = None  # a trajectory to track (mmpc.model.trajectory: waypoints or file);
+                                           # the topic `trajectory` replaces it; checked here (box, U)
+    tracking: TrackingParams = field(default_factory=TrackingParams)  # preview or not, start (planner/tracking.py)
 
     def __post_init__(self) -> None:
         check_variant(self.variant)
@@ -92,12 +96,18 @@ class PlannerParams:
             raise ConfigError(f"planner param 'latency_extra_s': expected >= 0 s and < tau_s, got {self.latency_extra_s!r}")
         if self.max_state_age_s is not None and not (math.isfinite(self.max_state_age_s) and self.max_state_age_s > 0):
             raise ConfigError(f"planner param 'max_state_age_s': expected > 0 s or null, got {self.max_state_age_s!r}")
+        self.trajectory_plan  # noqa: B018 - refuses a trajectory that leaves the box or U, at load time
         if self.goal is not None:
             lo, hi = self.nmpc.ee_box_lower_m, self.nmpc.ee_box_upper_m
             for i, v in enumerate(self.goal.p_world_m):
                 if not (math.isfinite(v) and lo[i] <= v <= hi[i]):
                     raise ConfigError(f"planner param 'goal.p_world_m[{i}]': {v!r} m is outside the end-effector box "
                                       f"[{lo[i]:g}, {hi[i]:g}] (nmpc.ee_box_lower_m / ee_box_upper_m)")
+
+    @property
+    def trajectory_plan(self):
+        """``trajectory``, parsed and checked (a :class:`~mmpc.model.trajectory.Trajectory`), or None."""
+        return trajectory_from_params(self.trajectory, self.variant, *self.nmpc.ee_box_backed_off_m)
 
     @property
     def obstacle_set(self) -> tuple[Obstacle, ...]:
