@@ -17,6 +17,11 @@ scenario:
 nodes:
   planner:
     params:
+      nmpc:
+        # the control weight of eq. (13) a hundredth of the paper's R = I: R weighs the speeds themselves,
+        # so with R = I the optimum trails a moving reference by ~0.1 m (the speeds it needs cost more
+        # than the error; measured: README, "Trajectory tracking"). Q_p, Q_theta, S stay the paper's.
+        R: 0.01
       tracking: {preview: true, start_s: 0.0}
       trajectory:
         interpolation: cubic        # Catmull-Rom through the 24 points (within 0.2 mm of the circle)
