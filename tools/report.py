@@ -669,10 +669,17 @@ def write_report(paths: list[Path], out: Path, pos_tol_m: float = POS_TOL_M, ori
                         "end-effector orientation error, eq. (16)", out / "orientation_error.png"),
         plot_solve_times(runs, out),
     ]
+    from mmpc.tools import tracking  # issue 17: the runs that tracked a trajectory, their tracking errors
+
+    tracked = [s for s in (tracking.tracking_summary(r.path, name=r.name, robot=r.name.split(" ")[-1] if robots_in(r.path)
+                                                     else None) for r in runs) if s is not None]
     md, js = out / "summary.md", out / "summary.json"
-    md.write_text(markdown_table(rows, pos_tol_m, ori_tol))
+    md.write_text(markdown_table(rows, pos_tol_m, ori_tol)
+                  + (f"\nTrajectory tracking ({tracking.__name__}: ground truth against trajectory/active, after the "
+                     f"first pass):\n\n{tracking.markdown_table(tracked)}" if tracked else ""))
     js.write_text(json.dumps({"pos_tol_m": pos_tol_m, "ori_tol": ori_tol, "limit_tol": LIMIT_TOL,
-                              "runs": [_json_safe(asdict(r)) for r in rows]}, indent=2) + "\n")
+                              "runs": [_json_safe(asdict(r)) for r in rows],
+                              "tracking": [_json_safe(asdict(s)) for s in tracked]}, indent=2) + "\n")
     return written + [md, js]
 
 

@@ -26,7 +26,8 @@ Declared in one place (``setup``):
   instant (+ ``tracking.start_s``); ``trajectory`` (latched nav_msgs/Path, :mod:`mmpc.msgs.trajectory`)
   replaces the goal with a new one when well formed and within the box and U (event
   ``trajectory <goal> goal=<version>``), else ``trajectory_rejected <reason>``; the trajectory in
-  force is published, latched, on ``trajectory/active`` (sampled, absolute stamps) once it starts;
+  force is published, latched, on ``trajectory/active`` (sampled, absolute stamps) once it starts
+  (an empty Path at start and when a goal replaces it: none in force);
 - parameters: :class:`mmpc.planner.params.PlannerParams`.
 - obstacles: the NMPC avoids the params' set (the launch file's ``obstacles:``) from the start;
   ``obstacles`` (latched MarkerArray, :mod:`mmpc.msgs.obstacles`) replaces it from the next
@@ -117,8 +118,11 @@ class PlannerNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def on_reference(self, rx: Received) -> None:
+        tracking = self.core.tracking.trajectory is not None
         verdict = self.core.set_reference(**messages.reference_fields(rx.msg))
         if verdict.accepted:
+            if tracking:   # the goal replaced the trajectory: none in force
+                self.out_trajectory.put(trajectory_msgs.path_msg([], [], [], self.now_ns() or 0))
             self.log(f"{self.name}: new goal {verdict.reason}")
             self._announce_goal()
             self._report_now("goal", diag.OK, f"goal {verdict.reason}")
@@ -194,6 +198,10 @@ class PlannerNode(Node):
         announced = self.core.tracking.take_announcement()   # a trajectory just started: trajectory/active
         if announced is not None:
             self.out_trajectory.put(trajectory_msgs.path_msg(*announced))
+            tr = self.core.tracking
+            self.emit_event("trajectory_started", f"t0_ns={tr.t0_ns} period_s={tr.trajectory.period_s:g} "
+                                                  f"passes={tr.trajectory.repeat} preview={str(tr.params.preview).lower()} "
+                                                  f"goal={self.core.goal.version}")
 
     def _emit_events(self, step: PlannerStep) -> None:
         """``converged`` and the progress supervision's events of this step, and the ``progress`` status."""
@@ -316,6 +324,7 @@ class PlannerNode(Node):
 
     def on_start(self) -> None:
         self.out_obstacles.put(obstacle_msgs.markers_msg(self.obstacles, self.now_ns() or 0))
+        self.out_trajectory.put(trajectory_msgs.path_msg([], [], [], self.now_ns() or 0))   # none in force yet
         self._announce_goal()
 
     def _announce_goal(self) -> None:
