@@ -4,6 +4,7 @@
     mmpc bench --transport [options]    zenoh round trips between processes, codec costs
     mmpc bench --plant | --estimator | --planner | --logger [options]
     mmpc bench --goals FILE.yaml [--limit N]   a goal set through the whole stack (issue 18)
+    mmpc bench --track [--modes lockstep]      trajectory tracking, preview against no preview (issue 17)
 
 A suite is a module with ``add_arguments(parser)`` and ``run(args) -> int``. Everything after
 a suite flag belongs to that suite (``mmpc bench --transport --help`` shows its options).
@@ -26,6 +27,7 @@ SUITES: dict[str, tuple[str, str]] = {
     "planner": ("mmpc.tools.bench_planner", "planner: state-to-command latency over zenoh"),
     "logger": ("mmpc.tools.bench_logger", "logger: lossless throughput, replay throughput"),
     "goals": ("mmpc.tools.bench_goals", "a goal set (FILE.yaml) through the whole stack: rate converged, failures"),
+    "track": ("mmpc.tools.bench_track", "trajectory tracking through the stack: preview against the moving point"),
 }
 #: the suite `mmpc bench` runs without a suite flag
 DEFAULT_SUITE: tuple[str, str] = ("mmpc.nmpc.bench", "NMPC solve times of the eight scenarios, per backend")
