@@ -2,6 +2,7 @@
 
     mmpc bench --track                                    # both shipped files, lockstep and realtime
     mmpc bench --track --modes lockstep --files launch_configs/track_circle.yaml --out runs/track
+    mmpc bench --track --modes lockstep --set nodes.planner.params.nmpc.R=1.0   # the paper's control weight
 
 Each launch file (default ``launch_configs/track_circle.yaml`` and ``track_line.yaml``) runs in each
 timing mode twice, with the planner's ``tracking.preview`` true (stage j of the OCP gets r(t_k + j
@@ -30,8 +31,10 @@ DEFAULT_OUT = Path("runs/track")
 MODES = ("lockstep", "realtime")
 
 
-def run_track(files, modes, out: Path, seed: int | None = None, progress=sys.stderr) -> list[tuple[str, str, object]]:
-    """[(file stem, mode, TrackingSummary or the error text)], preview then no preview for each file and mode."""
+def run_track(files, modes, out: Path, seed: int | None = None, extra_sets=(), progress=sys.stderr,
+              from_logs: bool = False) -> list[tuple[str, str, object]]:
+    """[(file stem, mode, TrackingSummary or the error text)], preview then no preview for each file and mode
+    (``from_logs``: no run, the logs already in ``out`` read again)."""
     from mmpc import config
     from mmpc.runtime.launch_file import load_launch_file
     from mmpc.runtime.processes import free_port
@@ -44,9 +47,16 @@ def run_track(files, modes, out: Path, seed: int | None = None, progress=sys.std
         for mode in modes:
             for preview in (True, False):
                 name = f"{f.stem}_{mode}_{'preview' if preview else 'no_preview'}"
+                if from_logs:
+                    try:
+                        result = tracking.tracking_summary(out / f"{name}.mcap", name=name) or f"{name}: no trajectory"
+                    except Exception as exc:  # noqa: BLE001 - a missing log: its row says so
+                        result = str(exc)
+                    results.append((f.stem, mode, result))
+                    continue
                 req = scenarios.RunRequest(name, f)
                 sets = scenarios._overrides(req, out, mode=mode, seed=seed, time_limit_s=None, wall_limit_s=None,
-                                            port=free_port(), extra=[f"nodes.planner.params.tracking.preview={str(preview).lower()}"])
+                                            port=free_port(), extra=[*extra_sets, f"nodes.planner.params.tracking.preview={str(preview).lower()}"])
                 plan = load_launch_file(f, overrides=config.parse_set(sets))
                 run = scenarios.run_one(req, plan, sets, out, scenarios.POS_TOL_M, scenarios.ORI_TOL)[0]
                 try:
@@ -65,8 +75,8 @@ def run_track(files, modes, out: Path, seed: int | None = None, progress=sys.std
 
 def table_text(results) -> str:
     """Preview and no preview side by side, one row a file and mode."""
-    head = ["file", "mode", "preview: RMS / max e_p mm", "RMS / max E^theta", "solve mean / max ms",
-            "no preview: RMS / max e_p mm", "RMS / max E^theta", "solve mean / max ms", "RMS e_p ratio"]
+    head = ["file", "mode", "preview: RMS / max e_p mm", "RMS / max E^theta", "solve mean / max ms", "watchdog stops",
+            "no preview: RMS / max e_p mm", "RMS / max E^theta", "solve mean / max ms", "watchdog stops", "RMS e_p ratio"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     by_key: dict[tuple[str, str], list] = {}
     for stem, mode, r in results:
@@ -74,10 +84,10 @@ def table_text(results) -> str:
 
     def cells(r) -> list[str]:
         if isinstance(r, str):
-            return [f"failed: {r}", "", ""]
+            return [f"failed: {r}", "", "", ""]
         solve = "n/a" if r.solve_time_mean_s is None else f"{r.solve_time_mean_s * 1e3:.1f} / {r.solve_time_max_s * 1e3:.1f}"
         return [f"{r.rms_position_error_m * 1e3:.2f} / {r.max_position_error_m * 1e3:.2f}",
-                f"{r.rms_orientation_error:.1e} / {r.max_orientation_error:.1e}", solve]
+                f"{r.rms_orientation_error:.1e} / {r.max_orientation_error:.1e}", solve, str(r.watchdog_stops)]
 
     for (stem, mode), (a, b) in by_key.items():
         ratio = ("" if isinstance(a, str) or isinstance(b, str) or a.rms_position_error_m == 0
@@ -91,10 +101,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES), help="timing modes (default both)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"logs and tables (default {DEFAULT_OUT})")
     parser.add_argument("--seed", type=int, default=None, help="the plant's noise seed (default: the file's)")
+    parser.add_argument("--from-logs", action="store_true", help="run nothing: the table again from the logs in --out")
+    parser.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                        help="a launch-file override for every run (as `mmpc launch --set`)")
 
 
 def run(args: argparse.Namespace) -> int:
-    results = run_track(args.files, args.modes, args.out, args.seed)
+    results = run_track(args.files, args.modes, args.out, args.seed, args.sets, from_logs=args.from_logs)
     text = table_text(results)
     print(text, end="")
     (args.out / "track.md").write_text(text)

@@ -50,6 +50,8 @@ class TrackingSummary:
     solve_time_mean_s: float | None  # the planner's solves while the trajectory ran
     solve_time_max_s: float | None
     fallbacks: int | None            # of those solves, commands from a fallback
+    watchdog_stops: int = 0          # the plant's `watchdog` events (no valid command in time: motors stopped)
+    deadline_misses: int | None = None  # the planner's count at the end of the trajectory
 
 
 def started_events(events: list[str]) -> list[dict[str, str]]:
@@ -86,7 +88,7 @@ def tracking_summary(path: str | Path, name: str | None = None, robot: str | Non
                     p, R = _pose(msg)
                     ee.append((_ns(msg.header.stamp), p, R))
                 elif channel.topic == t_st:
-                    stats.append((_ns(msg.state_stamp), float(msg.solve_time_s), int(msg.fallback)))
+                    stats.append((_ns(msg.state_stamp), float(msg.solve_time_s), int(msg.fallback), int(msg.deadline_misses)))
         except Exception as exc:  # noqa: BLE001 - a cut or foreign file
             raise ReportError(f"{path}: cannot read the MCAP file ({exc}); try `mmpc recover {path}`") from None
     started = started_events(events)
@@ -109,8 +111,8 @@ def tracking_summary(path: str | Path, name: str | None = None, robot: str | Non
     if not e_p:
         raise ReportError(f"{path}: no {t_ee} samples between {start_s:g} s and {end_s:g} s of the trajectory")
     e_p_a, e_th_a = np.array(e_p), np.array(e_th)
-    solves = [(s, fb) for t_ns, s, fb in stats if t0_ns <= t_ns <= t0_ns + int(end_s * 1e9)]
-    st = np.array([s for s, _ in solves], float)
+    solves = [(s, fb, dm) for t_ns, s, fb, dm in stats if t0_ns <= t_ns <= t0_ns + int(end_s * 1e9)]
+    st = np.array([s for s, _, _ in solves], float)
     preview = info.get("preview")
     return TrackingSummary(
         name=name or (f"{path.stem} {robot}" if robot else path.stem),
@@ -119,7 +121,9 @@ def tracking_summary(path: str | Path, name: str | None = None, robot: str | Non
         rms_position_error_m=float(np.sqrt(np.mean(e_p_a ** 2))), max_position_error_m=float(e_p_a.max()),
         rms_orientation_error=float(np.sqrt(np.mean(e_th_a ** 2))), max_orientation_error=float(e_th_a.max()),
         solve_time_mean_s=float(st.mean()) if st.size else None, solve_time_max_s=float(st.max()) if st.size else None,
-        fallbacks=sum(1 for _, fb in solves if fb != 0) if solves else None)
+        fallbacks=sum(1 for _, fb, _ in solves if fb != 0) if solves else None,
+        watchdog_stops=sum(1 for e in events if e.startswith("watchdog ")),
+        deadline_misses=solves[-1][2] if solves else None)
 
 
 def _ns(t) -> int:
@@ -127,7 +131,7 @@ def _ns(t) -> int:
 
 
 TABLE_HEAD = ["run", "preview", "judged", "RMS e_p mm", "max e_p mm", "RMS E^theta", "max E^theta",
-              "solve mean / max ms", "fallbacks"]
+              "solve mean / max ms", "fallbacks", "deadline misses", "watchdog stops"]
 
 
 def markdown_rows(rows: list[TrackingSummary]) -> list[str]:
@@ -140,7 +144,8 @@ def markdown_rows(rows: list[TrackingSummary]) -> list[str]:
         cells = [s.name, {True: "yes", False: "no", None: "?"}[s.preview], judged,
                  f"{s.rms_position_error_m * 1e3:.2f}", f"{s.max_position_error_m * 1e3:.2f}",
                  f"{s.rms_orientation_error:.2e}", f"{s.max_orientation_error:.2e}", solve,
-                 "n/a" if s.fallbacks is None else str(s.fallbacks)]
+                 "n/a" if s.fallbacks is None else str(s.fallbacks),
+                 "n/a" if s.deadline_misses is None else str(s.deadline_misses), str(s.watchdog_stops)]
         out.append("| " + " | ".join(cells) + " |")
     return out
 

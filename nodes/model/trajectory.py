@@ -66,6 +66,19 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(angle) / angle * S + (1.0 - math.cos(angle)) / angle ** 2 * (S @ S)
 
 
+def _so3_exp_many(W: np.ndarray) -> np.ndarray:
+    """Rodrigues for each row of W (n, 3): (n, 3, 3)."""
+    angle = np.linalg.norm(W, axis=1)
+    S = np.zeros((W.shape[0], 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -W[:, 2], W[:, 1], -W[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = W[:, 2], -W[:, 1], W[:, 0]
+    small = angle < 1e-9
+    safe = np.where(small, 1.0, angle)
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe ** 2)
+    return np.eye(3) + a[:, None, None] * S + b[:, None, None] * (S @ S)
+
+
 def slerp(R0: np.ndarray, R1: np.ndarray, s: float) -> np.ndarray:
     """The point a fraction s of the way along the geodesic from R0 to R1: R0 exp(s log(R0^T R1))."""
     return np.asarray(R0, float) @ so3_exp(s * so3_log(np.asarray(R0, float).T @ np.asarray(R1, float)))
@@ -198,32 +211,25 @@ class Trajectory:
 
     def pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """r(t): (p_world_ee (3,), R_world_ee (3, 3)); the first pose before 0, the last after the end."""
-        t = float(t_s)
-        if t <= 0.0:
-            return self.p_world_ee[0].copy(), self.R_world_ee[0].copy()
-        if t >= self.duration_s:
-            return self.p_world_ee[-1].copy(), self.R_world_ee[-1].copy()
-        if self.repeat > 1:
-            t = math.fmod(t, self.period_s)
-        i = int(np.clip(np.searchsorted(self.t_s, t, side="right") - 1, 0, self.t_s.size - 2))
-        h = self.t_s[i + 1] - self.t_s[i]
-        s = (t - self.t_s[i]) / h
-        p0, p1 = self.p_world_ee[i], self.p_world_ee[i + 1]
-        if self._tangents is None:
-            p = p0 + s * (p1 - p0)
-        else:  # cubic Hermite basis
-            m0, m1 = self._tangents[i] * h, self._tangents[i + 1] * h
-            s2, s3 = s * s, s * s * s
-            p = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
-        R = self.R_world_ee[i] @ so3_exp(s * self._w_seg[i])       # the geodesic (slerp)
-        return p, R
+        P, R = self.sample([t_s])
+        return P[0], R[0]
 
     def sample(self, t_s) -> tuple[np.ndarray, np.ndarray]:
-        """r at each time of ``t_s``: (n, 3) and (n, 3, 3)."""
-        t = np.asarray(t_s, float).reshape(-1)
-        P, R = np.empty((t.size, 3)), np.empty((t.size, 3, 3))
-        for k, tk in enumerate(t):
-            P[k], R[k] = self.pose(tk)
+        """r at each time of ``t_s``: (n, 3) and (n, 3, 3) (vectorised: it is on the planner's command path)."""
+        t = np.clip(np.asarray(t_s, float).reshape(-1), 0.0, self.duration_s)
+        if self.repeat > 1:   # the passes of a closed path: t within one, the end of the last kept at period_s
+            t = np.where(t >= self.duration_s, self.period_s, np.fmod(t, self.period_s))
+        i = np.clip(np.searchsorted(self.t_s, t, side="right") - 1, 0, self.t_s.size - 2)
+        h = self.t_s[i + 1] - self.t_s[i]
+        s = ((t - self.t_s[i]) / h)[:, None]
+        p0, p1 = self.p_world_ee[i], self.p_world_ee[i + 1]
+        if self._tangents is None:
+            P = p0 + s * (p1 - p0)
+        else:  # cubic Hermite basis
+            m0, m1 = self._tangents[i] * h[:, None], self._tangents[i + 1] * h[:, None]
+            s2, s3 = s * s, s * s * s
+            P = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+        R = self.R_world_ee[i] @ _so3_exp_many(s * self._w_seg[i])        # the geodesic (slerp)
         return P, R
 
     def preview(self, t_s: float, tau_s: float, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -283,16 +289,11 @@ class Trajectory:
 
 def load_trajectory(path: str | Path) -> Trajectory:
     """A trajectory file: a YAML mapping with a ``trajectory:`` section (a launch file works) or the section itself."""
-    import yaml
+    from mmpc.config import load_yaml
 
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the trajectory file ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-    if isinstance(data, dict) and "trajectory" in data:
+    data = load_yaml(path)
+    if "trajectory" in data:
         data = data["trajectory"]
     return Trajectory.from_mapping(data, source=f"{path}: trajectory", base_dir=path.parent)
 
