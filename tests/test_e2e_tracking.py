@@ -4,8 +4,9 @@
    (``trajectory/active``, the ``trajectory_started`` event); the plant's ground truth follows it
    within a few mm on the second turn, computed here with rosbags and np.interp alone, and the
    report's tracking table (mmpc.tools.tracking) says the same.
-2. A trajectory sent on the ``trajectory`` topic (nav_msgs/Path, relative stamps) to a stack that
-   holds the circle's start: one leaving the box is refused (``trajectory_rejected``, the reason),
+2. A trajectory sent on the ``trajectory`` topic (nav_msgs/Path, relative stamps) to a stack of
+   ``track_line.yaml`` with its own trajectory left out (the line's 100 s are for ``mmpc bench
+   --track``), holding the start: one leaving the box is refused (``trajectory_rejected``, the reason),
    a short line is taken (``trajectory ... goal=1``) and the planner converges on its end.
 """
 from __future__ import annotations
@@ -31,11 +32,11 @@ pytestmark = pytest.mark.slow
 P0 = np.array([0.7023, 0.0, 0.6632])      # the tracking files' start (tool down)
 
 
-def _launch(out, name, sets: dict):
+def _launch(out, name, sets: dict, launch_file: str = "track_circle.yaml"):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     mcap, log = out / f"{name}.mcap", out / f"{name}.log"
     sets = {"router.endpoint": json.dumps(endpoint), "nodes.logger.params.out": json.dumps(str(mcap)), **sets}
-    argv = mmpc_command("launch", str(LAUNCH_DIR / "track_circle.yaml"), *[a for k, v in sets.items() for a in ("--set", f"{k}={v}")])
+    argv = mmpc_command("launch", str(LAUNCH_DIR / launch_file), *[a for k, v in sets.items() for a in ("--set", f"{k}={v}")])
     return endpoint, mcap, log, argv
 
 
@@ -74,7 +75,7 @@ def test_the_circle_is_tracked_and_the_report_says_so(tmp_path):
 
 def test_a_trajectory_on_the_topic_is_checked_taken_and_reached(tmp_path):
     endpoint, mcap, log, argv = _launch(tmp_path, "topic", {"nodes.planner.params.trajectory": "null", "stop_on_event": "[]",
-                                                             "nodes.plant.params.stop_after_s": "120.0"})
+                                                             "nodes.plant.params.stop_after_s": "120.0"}, "track_line.yaml")
     R = rot_zyx(0.0, np.pi, 0.0)
     t = np.array([0.0, 4.0, 8.0]) * 1e9                               # relative: from the next instant
     line = P0 + np.outer([0.0, 0.5, 1.0], [0.0, 0.2, 0.0])             # 0.2 m to the left in 8 s

@@ -27,6 +27,8 @@ EXERCISED_BY = {
        for k in ("table", "pillar", "shelf")},
     "pedestal.yaml": "test_e2e_collisions:test_a_reachable_goal_on_the_real_robot_converges_with_no_contact",
     "two_robots.yaml": "test_e2e_two_robots:test_both_robots_converge_each_judged_on_its_own_ground_truth",
+    "track_circle.yaml": "test_e2e_tracking:test_the_circle_is_tracked_and_the_report_says_so",
+    "track_line.yaml": "test_e2e_tracking:test_a_trajectory_on_the_topic_is_checked_taken_and_reached",  # its setup; its line: bench
 }
 
 
