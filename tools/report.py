@@ -671,8 +671,11 @@ def write_report(paths: list[Path], out: Path, pos_tol_m: float = POS_TOL_M, ori
     ]
     from mmpc.tools import tracking  # issue 17: the runs that tracked a trajectory, their tracking errors
 
-    tracked = [s for s in (tracking.tracking_summary(r.path, name=r.name, robot=r.name.split(" ")[-1] if robots_in(r.path)
-                                                     else None) for r in runs) if s is not None]
+    series = [e for e in (tracking.tracking_errors(r.path, name=r.name, robot=r.name.split(" ")[-1] if robots_in(r.path)
+                                                   else None) for r in runs) if e is not None]
+    tracked = [e.summary for e in series]
+    if series:
+        written.append(tracking.plot_tracking(series, out))
     md, js = out / "summary.md", out / "summary.json"
     md.write_text(markdown_table(rows, pos_tol_m, ori_tol)
                   + (f"\nTrajectory tracking ({tracking.__name__}: ground truth against trajectory/active, after the "

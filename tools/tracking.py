@@ -23,7 +23,7 @@ from mmpc.model.pose import orientation_error_metric
 from mmpc.model.trajectory import Trajectory
 from mmpc.msgs import topics
 
-__all__ = ["TrackingSummary", "tracking_summary", "started_events", "markdown_rows", "markdown_table", "TABLE_HEAD"]
+__all__ = ["TrackingSummary", "TrackingErrors", "tracking_summary", "tracking_errors", "plot_tracking", "started_events", "markdown_rows", "markdown_table", "TABLE_HEAD"]
 
 TOPIC_TRAJ = topics.topic("trajectory/active").ros_name
 TOPIC_EE = topics.topic("ground_truth/ee_pose").ros_name
@@ -64,8 +64,24 @@ def started_events(events: list[str]) -> list[dict[str, str]]:
     return out
 
 
+@dataclass(frozen=True)
+class TrackingErrors:
+    """The series behind a :class:`TrackingSummary`: every ground-truth sample of the trajectory's span."""
+
+    summary: TrackingSummary
+    t_s: np.ndarray                 # from the trajectory's start
+    position_error_m: np.ndarray
+    orientation_error: np.ndarray   # E^theta, eq. (16)
+
+
 def tracking_summary(path: str | Path, name: str | None = None, robot: str | None = None) -> TrackingSummary | None:
     """The errors of the last trajectory a run tracked, or None when it tracked none."""
+    errors = tracking_errors(path, name, robot)
+    return None if errors is None else errors.summary
+
+
+def tracking_errors(path: str | Path, name: str | None = None, robot: str | None = None) -> TrackingErrors | None:
+    """The errors over the last trajectory a run tracked, and their summary; None when it tracked none."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -101,29 +117,33 @@ def tracking_summary(path: str | Path, name: str | None = None, robot: str | Non
     period_s, passes = float(info.get("period_s", ref.duration_s)), int(info.get("passes", 1))
     start_s = period_s if passes > 1 else 0.0
     end_s = period_s * passes
-    e_p, e_th = [], []
+    t_all, e_p_all, e_th_all = [], [], []
     for t_ns, p, Rm in ee:
         t = (t_ns - t0_ns) * 1e-9
-        if start_s <= t <= end_s:
+        if 0.0 <= t <= end_s:
             p_r, R_r = ref.pose((t_ns - int(stamps[0])) * 1e-9)
-            e_p.append(float(np.linalg.norm(p - p_r)))
-            e_th.append(orientation_error_metric(Rm, R_r))
-    if not e_p:
+            t_all.append(t)
+            e_p_all.append(float(np.linalg.norm(p - p_r)))
+            e_th_all.append(orientation_error_metric(Rm, R_r))
+    t_a = np.array(t_all)
+    judged = t_a >= start_s
+    if not judged.any():
         raise ReportError(f"{path}: no {t_ee} samples between {start_s:g} s and {end_s:g} s of the trajectory")
-    e_p_a, e_th_a = np.array(e_p), np.array(e_th)
+    e_p_a, e_th_a = np.array(e_p_all)[judged], np.array(e_th_all)[judged]
     solves = [(s, fb, dm) for t_ns, s, fb, dm in stats if t0_ns <= t_ns <= t0_ns + int(end_s * 1e9)]
     st = np.array([s for s, _, _ in solves], float)
     preview = info.get("preview")
-    return TrackingSummary(
+    summary = TrackingSummary(
         name=name or (f"{path.stem} {robot}" if robot else path.stem),
         preview=None if preview is None else preview == "true", period_s=period_s, passes=passes,
-        judged_from_s=start_s, judged_s=end_s - start_s, samples=len(e_p),
+        judged_from_s=start_s, judged_s=end_s - start_s, samples=int(judged.sum()),
         rms_position_error_m=float(np.sqrt(np.mean(e_p_a ** 2))), max_position_error_m=float(e_p_a.max()),
         rms_orientation_error=float(np.sqrt(np.mean(e_th_a ** 2))), max_orientation_error=float(e_th_a.max()),
         solve_time_mean_s=float(st.mean()) if st.size else None, solve_time_max_s=float(st.max()) if st.size else None,
         fallbacks=sum(1 for _, fb, _ in solves if fb != 0) if solves else None,
         watchdog_stops=sum(1 for e in events if e.startswith("watchdog ")),
         deadline_misses=solves[-1][2] if solves else None)
+    return TrackingErrors(summary, t_a, np.array(e_p_all), np.array(e_th_all))
 
 
 def _ns(t) -> int:
@@ -153,3 +173,24 @@ def markdown_rows(rows: list[TrackingSummary]) -> list[str]:
 def markdown_table(rows: list[TrackingSummary]) -> str:
     lines = ["| " + " | ".join(TABLE_HEAD) + " |", "|" + "---|" * len(TABLE_HEAD)] + markdown_rows(rows)
     return "\n".join(lines) + "\n"
+
+
+def plot_tracking(series: list[TrackingErrors], out: Path) -> Path:
+    """``tracking_error.png``: |e_p| (mm) and E^theta over each trajectory's time, the judged part shaded."""
+    import matplotlib.pyplot as plt
+
+    from mmpc.tools.report import _colors, _save
+
+    fig, (ax_p, ax_r) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    for e, c in zip(series, _colors(len(series))):
+        ax_p.plot(e.t_s, e.position_error_m * 1e3, color=c, lw=1.2, label=e.summary.name)
+        ax_r.semilogy(e.t_s, np.maximum(e.orientation_error, 1e-12), color=c, lw=1.2)
+        ax_p.axvspan(e.summary.judged_from_s, e.summary.judged_from_s + e.summary.judged_s, color=c, alpha=0.06)
+    ax_p.set_ylabel("|p - r_p(t)| [mm]")
+    ax_r.set_ylabel(r"$E^\theta$ against $R_r(t)$")
+    ax_r.set_xlabel("time from the trajectory's start [s] (shaded: judged, after the first pass)")
+    ax_p.set_title("tracking error: the plant's ground truth against trajectory/active")
+    for ax in (ax_p, ax_r):
+        ax.grid(True, alpha=0.3)
+    ax_p.legend(fontsize=8, ncols=2)
+    return _save(fig, out / "tracking_error.png")

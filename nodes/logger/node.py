@@ -98,7 +98,7 @@ class LoggerNode(Node):
         if self.ctx.scenario is not None:
             extra["scenario_json"] = json.dumps(self.ctx.scenario)
             sc = self.ctx.scenario if isinstance(self.ctx.scenario, dict) else {}
-            name = sc.get("name") or (f"scenario {sc['id']}" if "id" in sc else None)
+            name = sc.get("name") or (f"scenario {sc['id']}" if sc.get("id") is not None else None)  # inline: none
             if name:
                 extra["scenario"] = str(name)  # the report's name for the run
         run = RunInfo(robot=self.robot, seed=self.ctx.seed, launch_config_path=p.launch_config,
