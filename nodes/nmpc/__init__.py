@@ -11,11 +11,11 @@ the U check), ``closed_loop`` (the in-process kinematic plant and scenario runne
 """
 from mmpc.nmpc.config import BACKENDS, NmpcConfig
 
-__all__ = ["Nmpc", "NmpcConfig", "MeasuredState", "Reference", "NmpcResult", "Fallback", "Status", "BACKENDS"]
+__all__ = ["Nmpc", "NmpcConfig", "MeasuredState", "Reference", "Preview", "NmpcResult", "Fallback", "Status", "BACKENDS"]
 
 
 def __getattr__(name):  # the solver stack (casadi, pinocchio) loads only when used
-    if name in ("Nmpc", "MeasuredState", "Reference", "NmpcResult", "Fallback"):
+    if name in ("Nmpc", "MeasuredState", "Reference", "Preview", "NmpcResult", "Fallback"):
         from mmpc.nmpc import controller
 
         return getattr(controller, name)
