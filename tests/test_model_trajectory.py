@@ -130,6 +130,7 @@ def test_from_mapping_and_file(tmp_path):
                  "    - {t_s: 3, p_world_m: [0, 1, 1], zyx_rad: [0, 0, 0]}\n")
     assert load_trajectory(f).duration_s == pytest.approx(2.0)             # times from the first waypoint
     assert Trajectory.from_mapping({"file": "t.yaml"}, base_dir=tmp_path).duration_s == pytest.approx(2.0)
+    assert load_trajectory(LAUNCH_DIR / "track_circle.yaml").repeat == 2                 # a launch file's planner's
     with pytest.raises(ConfigError, match=r"x: waypoints\[1\]: give exactly one of zyx_rad and quat_xyzw"):
         Trajectory.from_mapping({"waypoints": [data["waypoints"][0], {"t_s": 1, "p_world_m": [0, 0, 1]}]}, source="x")
     with pytest.raises(ConfigError, match="unknown key"):

@@ -288,13 +288,17 @@ class Trajectory:
 
 
 def load_trajectory(path: str | Path) -> Trajectory:
-    """A trajectory file: a YAML mapping with a ``trajectory:`` section (a launch file works) or the section itself."""
+    """A trajectory file: a YAML mapping with a ``trajectory:`` section, the section itself, or a launch
+    file whose planner has one (``nodes.planner.params.trajectory``)."""
     from mmpc.config import load_yaml
 
     path = Path(path)
     data = load_yaml(path)
+    planner = ((data.get("nodes") or {}).get("planner") or {}).get("params") or {}
     if "trajectory" in data:
         data = data["trajectory"]
+    elif isinstance(planner, dict) and "trajectory" in planner:   # a launch file's planner
+        data = planner["trajectory"]
     return Trajectory.from_mapping(data, source=f"{path}: trajectory", base_dir=path.parent)
 
 

@@ -385,7 +385,9 @@ class PlannerCore:
         if self.progress.holds(self.goal.version):  # gave up on this goal: at rest, a zero command each period, no solve
             return self._held_step(state, R_meas)
         measured, ahead_s = self.compensated(self._measured(state, R_meas), state.stamp_ns)
-        result = self.controller.solve(measured, self.tracking.reference(state.stamp_ns, self.goal))
+        # a trajectory's stage 0 at the instant the compensated state stands for (realtime: ahead by the latency)
+        reference = self.tracking.reference(state.stamp_ns + int(round(ahead_s * NS_PER_S)), self.goal)
+        result = self.controller.solve(measured, reference)
         return self._step_from(state, R_meas, result, ahead_s)
 
     def expected_latency_s(self) -> float:
