@@ -34,13 +34,14 @@ from mmpc.model.metrics import orientation_error, position_error_m, u_violation
 from mmpc.model.pose import vec9
 from mmpc.model.robot import RobotModel, cached_robot
 from mmpc.nmpc.backends import Status
-from mmpc.nmpc.controller import Fallback, MeasuredState, Nmpc, NmpcResult
+from mmpc.nmpc.controller import Fallback, MeasuredState, Nmpc, NmpcResult, Preview
 from mmpc.planner.feedback import LATENCY_WINDOW, LatencyCompensation, StateSnapshot, measured_state
 from mmpc.planner.goal import (ConvergenceHold, Goal, ReferenceVerdict, box_violation, check_reference,
                                goal_from_params, stage_cost)
 from mmpc.planner.params import PlannerParams
 from mmpc.planner.progress import HELD_STATUS, HELD_TEXT, ProgressEvent, ProgressSample, ProgressSupervisor
 from mmpc.planner.schedule import EARLY_FRACTION_OF_TAU, NS_PER_S, Schedule, Skipped
+from mmpc.planner.tracking import Tracking
 
 __all__ = ["PlannerCore", "Goal", "StateSnapshot", "ReferenceVerdict", "Skipped", "PlannerStep", "Controller",
            "EARLY_FRACTION_OF_TAU", "LATENCY_WINDOW", "HELD_STATUS", "NmpcResult", "goal_from_params", "stage_cost"]
@@ -94,7 +95,8 @@ class Controller(Protocol):
     ``commands_in_U = True`` when every command it returns lies in U (then the planner does not
     check it again)."""
 
-    def solve(self, measured: MeasuredState, reference: tuple[np.ndarray, np.ndarray]) -> NmpcResult: ...
+    def solve(self, measured: MeasuredState, reference: tuple[np.ndarray, np.ndarray] | Preview) -> NmpcResult:
+        """``reference``: the goal (p_world_ee, R_world_ee), or a trajectory's ``Preview`` (a pose a stage)."""
 
 
 def _fmt(v: np.ndarray) -> str:
@@ -140,6 +142,13 @@ class PlannerCore:
         outside = box_violation(self.goal.p_world_ee, self.box_lower_m, self.box_upper_m)
         if outside:
             raise ConfigError(f"planner: the first goal ({self.goal.source}): {outside}")
+        # trajectory tracking (issue 17, mmpc.planner.tracking): the reference of each period
+        self.tracking = Tracking(params.tracking, params.tau_s, params.nmpc.horizon)
+        trajectory = params.trajectory_plan
+        if trajectory is not None:   # its last pose is the goal once it is over
+            self.tracking.follow(trajectory, delay_s=params.tracking.start_s)
+            self.goal = Goal(trajectory.p_world_ee[-1].copy(), trajectory.R_world_ee[-1].copy(),
+                             f"trajectory, {trajectory.describe()}", self.goal.version)
         c = params.convergence
         self.convergence = ConvergenceHold(c.position_threshold_m, c.orientation_threshold,
                                            int(round(c.hold_s * NS_PER_S)))
@@ -169,6 +178,21 @@ class PlannerCore:
             self.references_rejected += 1
             return ReferenceVerdict(False, f"reference rejected: {checked}; keeping the goal {self.goal.describe()}")
         self.goal = Goal(checked[0], checked[1], source, self.goal.version + 1)
+        self.tracking.stop()
+        self.references_accepted += 1
+        self.convergence.rearm()
+        return ReferenceVerdict(True, self.goal.describe())
+
+    def set_trajectory(self, trajectory, t0_ns: int | None = None, source: str = "trajectory topic") -> ReferenceVerdict:
+        """Track a checked :class:`~mmpc.model.trajectory.Trajectory` from ``t0_ns`` (None: the next
+        instant); its last pose becomes the goal (a new version), reached once it is over."""
+        outside = box_violation(trajectory.p_world_ee[-1], self.box_lower_m, self.box_upper_m)
+        if outside:
+            self.references_rejected += 1
+            return ReferenceVerdict(False, f"reference rejected: {outside}; keeping the goal {self.goal.describe()}")
+        self.tracking.follow(trajectory, t0_ns)
+        self.goal = Goal(trajectory.p_world_ee[-1].copy(), trajectory.R_world_ee[-1].copy(),
+                         f"{source}, {trajectory.describe()}", self.goal.version + 1)
         self.references_accepted += 1
         self.convergence.rearm()
         return ReferenceVerdict(True, self.goal.describe())
@@ -205,7 +229,9 @@ class PlannerCore:
         if self.progress.holds(self.goal.version):  # gave up on this goal: at rest, a zero command each period, no solve
             return self._held_step(state.stamp_ns, measured)
         start, ahead_s = self.feedback.compensated(measured, state.stamp_ns)
-        result = self.controller.solve(start, (self.goal.p_world_ee, self.goal.R_world_ee))
+        # a trajectory's stage 0 at the instant the compensated state stands for (realtime: ahead by the latency)
+        reference = self.tracking.reference(state.stamp_ns + int(round(ahead_s * NS_PER_S)), self.goal)
+        result = self.controller.solve(start, reference)
         return self._step_from(state.stamp_ns, measured, result, ahead_s)
 
     def release_problem(self, step: PlannerStep, now_ns: int | None) -> Skipped | None:
@@ -224,8 +250,12 @@ class PlannerCore:
         if step.assessed:
             return step
         p_meas = np.asarray(step.p_world_ee_measured, float)
-        e_pos = position_error_m(p_meas, self.goal.p_world_ee)
-        e_rot = orientation_error(step.R_world_ee_measured, self.goal.R_world_ee)
+        p_ref, R_ref = self.tracking.pose(step.state_stamp_ns, self.goal)   # r(t_k) while a trajectory runs
+        e_pos = position_error_m(p_meas, p_ref)
+        e_rot = orientation_error(step.R_world_ee_measured, R_ref)
+        if self.tracking.moving(step.state_stamp_ns):   # convergence and progress wait for its end
+            return dataclasses.replace(step, position_error_m=e_pos, orientation_error=e_rot, converged=self.converged,
+                                       assessed=True)
         newly = self.convergence.update(step.state_stamp_ns, e_pos, e_rot)
         events = tuple(self.progress.update(ProgressSample(
             stamp_ns=step.state_stamp_ns, position_error_m=e_pos, orientation_error=e_rot,
