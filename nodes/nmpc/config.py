@@ -18,12 +18,19 @@ import numpy as np
 
 from mmpc.errors import ConfigError
 
-__all__ = ["NmpcConfig", "Backend", "BACKENDS"]
+__all__ = ["NmpcConfig", "Backend", "BACKENDS", "S_P_PAPER", "S_P_COLLISION"]
 
 Backend = Literal["rti", "ipopt"]
 BACKENDS: tuple[str, ...] = ("rti", "ipopt")
 
 Weight = float | tuple[float, ...]
+
+#: the terminal position weight of eq. (13): the paper's (Section 4), and the one the OCP uses when it
+#: carries the collision rows (``S_p`` left at None): with the upper arm's sphere riding the chassis
+#: row, the paper's S_p = 2 leaves a slow mode (a 45 s time constant) and paper scenarios 3 and 5
+#: end 2.5 mm short at 180 s; 50 gives a 9 s one (nodes/nmpc/README.md, "The slow approach")
+S_P_PAPER = 2.0
+S_P_COLLISION = 50.0
 
 
 @dataclass(frozen=True)
@@ -32,7 +39,17 @@ class NmpcConfig:
 
     Problem (eqs. 13-15):
       tau_s, horizon                 sampling time and N
-      Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (13); scalar or diagonal
+      Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (13); scalar or diagonal.
+                                     S_p None (the default): the paper's 2 without the collision
+                                     rows, S_P_COLLISION = 50 with them (README: the chassis row
+                                     slows the approach; 50 stalls paper scenario 7 without them)
+      joint_limit_margin_rad         the joint limits (15c) the OCP imposes on its predicted stages
+                                     are the URDF's backed off by this: a plan that rides a limit
+                                     puts the joint on the plant's mechanical stop, where a slow
+                                     drive cannot pull it off and the chain around it does not
+                                     follow its commands (PyBullet: paper scenario 7 parked 0.9 mm
+                                     short, README); real controllers keep software limits inside
+                                     the stops alike. 0: the paper's limits
       ee_box_lower_m/upper_m         the end-effector box of X (world frame)
       ee_box_margin_m                the box is backed off by this on predicted stages: the
                                      worst one-step error of the Euler model at the speed
@@ -129,9 +146,10 @@ class NmpcConfig:
     horizon: int = 5
     Q_p: Weight = 2.0
     Q_theta: Weight = 15.0
-    S_p: Weight = 2.0
+    S_p: Weight | None = None       # None: S_P_PAPER without the collision rows, S_P_COLLISION with them
     S_theta: Weight = 15.0
     R: Weight = 1.0
+    joint_limit_margin_rad: float = 0.002
     ee_box_lower_m: tuple[float, float, float] = (-3.0, -3.0, 0.4)
     ee_box_upper_m: tuple[float, float, float] = (3.0, 3.0, 1.43)
     ee_box_margin_m: tuple[float, float, float] = (0.013, 0.013, 0.007)
@@ -200,10 +218,10 @@ class NmpcConfig:
             raise bad("singularity_check_factor", "a number in [1, singularity_margin_factor]")
         if not 0.0 < self.half_turn_threshold_rad < math.pi:
             raise bad("half_turn_threshold_rad", "a number in (0, pi)")
-        for name in ("collision_margin_m", "collision_self_margin_m"):
+        for name in ("collision_margin_m", "collision_self_margin_m", "joint_limit_margin_rad"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise bad(name, "a finite number >= 0 (m)")
+                raise bad(name, "a finite number >= 0 (" + name.rsplit("_", 1)[1] + ")")
         if self.singularity_form not in ("det", "log_det"):
             raise bad("singularity_form", "'det' or 'log_det'")
         if self.ipopt_hessian not in ("exact", "no_singularity_curvature"):
@@ -225,7 +243,7 @@ class NmpcConfig:
             raise bad("ee_box_floor_margin_m", "a margin >= 0 that leaves a non-empty box")
 
     def _diag(self, name: str, n: int) -> np.ndarray:
-        v = getattr(self, name)
+        v = self.S_p_value if name == "S_p" else getattr(self, name)
         d = np.full(n, float(v)) if isinstance(v, (int, float)) else np.asarray(v, float).reshape(-1)
         if d.shape != (n,) or not np.all(np.isfinite(d)):
             raise ConfigError(f"NmpcConfig '{name}': expected a scalar or {n} finite numbers, got {v!r}")
@@ -252,6 +270,13 @@ class NmpcConfig:
     @property
     def Q_theta_diag(self) -> np.ndarray:
         return self._diag("Q_theta", 9)
+
+    @property
+    def S_p_value(self) -> Weight:
+        """S_p as the OCP uses it: the field, or when None the rule of S_P_PAPER / S_P_COLLISION."""
+        if self.S_p is not None:
+            return self.S_p
+        return S_P_COLLISION if self.collision_avoidance else S_P_PAPER
 
     @property
     def S_p_diag(self) -> np.ndarray:

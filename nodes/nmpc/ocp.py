@@ -108,7 +108,9 @@ class NmpcOcp:
         self.H = np.asarray(robot.H, float)                       # eq. (2), 4x3
         self.omega_max_rad_s = float(robot.omega_max_rad_s)
         self.qdot_max_rad_s = np.asarray(robot.qdot_max_rad_s, float)
-        self.q_lower, self.q_upper = np.asarray(robot.q_lower, float), np.asarray(robot.q_upper, float)
+        margin_q = config.joint_limit_margin_rad                  # (15c) Q backed off from the stops
+        self.q_lower = np.asarray(robot.q_lower, float) + margin_q
+        self.q_upper = np.asarray(robot.q_upper, float) - margin_q
         self.box_lower_m, self.box_upper_m = config.ee_box_backed_off_m        # (15c), backed off
         eps = config.singularity_threshold          # (15e) with its margin: factor * eps
         self.c_min = float(np.log(eps)) if config.singularity_form == "log_det" else eps
