@@ -41,10 +41,10 @@ def test_scenario_converges(eight, scenario_id):
     r = results[f"scenario_{scenario_id}"]
     why = f"{r.name}: {r.stop}; launcher output:\n{log_tail(r.log)}"
     assert r.exit_code == 0, why
-    # the run ended on the planner's word, not the time limit: converged, or (scenario 7) at rest
-    # a hair outside the planner's own half-threshold (0.5 mm on its feedback) and given up on;
-    # either way judged below at the plant against the paper's 1 mm
-    assert r.stop.startswith("converged") or (scenario_id == 7 and r.stop.startswith("gave up")), why
+    # the run ended on the planner's word (its own half-threshold, 0.5 mm on its feedback), not the
+    # time limit nor a give-up (scenario 7 once parked 0.9 mm short with q2 on PyBullet's stop:
+    # NmpcConfig.joint_limit_margin_rad); judged below at the plant against the paper's 1 mm
+    assert r.stop.startswith("converged"), why
 
     # the log, read independently: every topic of the stack, each with its type, each decodable
     log = read_log(r.mcap)

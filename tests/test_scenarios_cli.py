@@ -27,6 +27,9 @@ def test_requests_default_to_the_eight_shipped_files():
     assert all(r.launch_file == scenario_file(i) and r.launch_file.is_file() for i, r in enumerate(reqs, 1))
     assert [r.name for r in requests_for(only=[4, 2])] == ["scenario_4", "scenario_2"]
     assert [r.name for r in requests_for(files=[LAUNCH_DIR / "default.yaml"])] == ["default"]
+    # a launch file with --only: once a scenario, its scenario key set for that run alone
+    reqs = requests_for(files=[LAUNCH_DIR / "pedestal.yaml"], only=[3, 5])
+    assert [(r.name, r.sets) for r in reqs] == [("pedestal_3", ("scenario=3",)), ("pedestal_5", ("scenario=5",))]
     with pytest.raises(ConfigError, match="same log"):
         requests_for(files=[LAUNCH_DIR / "default.yaml", LAUNCH_DIR / "scenarios" / "default.yaml"])
 
@@ -92,8 +95,8 @@ def test_bad_arguments_exit_2_with_one_line_before_anything_runs(tmp_path):
     out = tmp_path / "out"
     r = _cli("--only", "9", "--out", str(out))
     assert r.returncode == 2 and "scenario 9 is not in Table 1" in r.stderr and not out.exists()
-    r = _cli("--only", "1", str(LAUNCH_DIR / "default.yaml"), "--out", str(out))
-    assert r.returncode == 2 and "either launch files or --only" in r.stderr
+    r = _cli("--only", "0", str(LAUNCH_DIR / "pedestal.yaml"), "--out", str(out))
+    assert r.returncode == 2 and "scenario 0 is not in Table 1" in r.stderr and not out.exists()
     r = _cli("--time-limit-s", "0", "--out", str(out))
     assert r.returncode == 2 and "--time-limit-s" in r.stderr and not out.exists()
 

@@ -4,6 +4,7 @@
     mmpc scenarios --only 1,3 --out runs/s13     # a few; logs, figures and tables in runs/s13
     mmpc scenarios --only 1 --mode realtime      # paced to the wall clock: solve times matter
     mmpc scenarios my_run.yaml --json            # any launch file; the table as JSON on stdout
+    mmpc scenarios launch_configs/pedestal.yaml --only 1-8   # a file once a scenario (its `scenario` key set)
 
 Each scenario is ``launch_configs/scenario_<id>.yaml`` (a file of your own works the same way),
 run by the launcher (``mmpc launch``: router, logger, planner, estimator, plant, each its own
@@ -88,8 +89,9 @@ PAPER = PaperFigures()
 class RunRequest:
     """One launch file to run, under the name its files get in DIR."""
 
-    name: str  # "scenario_3", or a user file's stem
+    name: str  # "scenario_3", or a user file's stem (``<stem>_<id>`` when run for several scenarios)
     launch_file: Path
+    sets: tuple[str, ...] = ()  # launch-file overrides of this run alone (``scenario=<id>``)
 
 
 def scenario_file(scenario_id: int) -> Path:
@@ -117,12 +119,17 @@ def parse_only(text: str) -> list[int]:
 
 
 def requests_for(files: list[Path] | None = None, only: list[int] | None = None) -> list[RunRequest]:
-    """Launch files given by the user, else the shipped scenario files (``only`` or all eight)."""
+    """Launch files given by the user, else the shipped scenario files (``only`` or all eight).
+
+    Files with ``only``: each file once a scenario id, its top-level ``scenario`` set to it
+    (``--set scenario=<id>``), named ``<stem>_<id>`` (``pedestal_3``)."""
     if files:
         stems = [Path(f).stem for f in files]
         dupes = sorted({s for s in stems if stems.count(s) > 1})
         if dupes:
             raise ConfigError(f"launch files: two files named {dupes[0]}.yaml would write the same log; rename one")
+        if only:
+            return [RunRequest(f"{Path(f).stem}_{i}", Path(f), (f"scenario={i}",)) for f in files for i in only]
         return [RunRequest(Path(f).stem, Path(f)) for f in files]
     return [RunRequest(f"scenario_{i}", scenario_file(i)) for i in (only or SCENARIO_IDS)]
 
@@ -236,7 +243,7 @@ def _overrides(req: RunRequest, out: Path, *, mode: str | None, seed: int | None
         sets += [f"nodes.{plant}.params.stop_after_s={float(time_limit_s)!r}" for plant in plants]
     if wall_limit_s is not None:
         sets.append(f"duration_s={float(wall_limit_s)!r}")
-    return sets + list(extra)
+    return sets + list(req.sets) + list(extra)
 
 
 def read_events(mcap_path: Path, robot: str | None = None) -> list[str]:
@@ -455,7 +462,8 @@ def results_json(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_t
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="*", type=Path, metavar="FILE.yaml",
                         help="launch files to run instead of the shipped scenario_<id>.yaml files")
-    parser.add_argument("--only", metavar="IDS", help="Table 1 scenarios to run, e.g. 1,3 or 2-5 (default: all)")
+    parser.add_argument("--only", metavar="IDS", help="Table 1 scenarios to run, e.g. 1,3 or 2-5 (default: all); "
+                        "with launch files: each file once a scenario, its `scenario` key set to the id")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), help="timing (default: the launch file's, lockstep)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"folder for logs, figures and tables (default {DEFAULT_OUT})")
     parser.add_argument("--json", action="store_true", help="print the results as JSON (progress lines go to stderr)")
@@ -471,8 +479,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.files and args.only:
-        raise ConfigError("--only selects shipped scenarios: give either launch files or --only, not both")
     only = parse_only(args.only) if args.only is not None else None
     for name in ("time_limit_s", "wall_limit_s", "pos_tol_m", "ori_tol"):
         v = getattr(args, name)
