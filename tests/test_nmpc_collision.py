@@ -239,10 +239,11 @@ def contacts_along(checker, result, tol_m=1e-3):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("number", [4, 2])
+@pytest.mark.parametrize("number", [3, 2])
 def test_collision_free_closed_loop(robot, checker, number):
     """With collision avoidance (the default), no state of the loop has a contact deeper than 1 mm
-    (PyBullet, exact shapes); scenario 4 converges (late: the upper arm rides the chassis row, README),
+    (PyBullet, exact shapes); scenario 3 converges within 180 s (with the paper's S_p = 2 it ended
+    2.4 mm short: the upper arm rides the chassis row; the default S_p = 50 with the rows, README),
     scenario 2 (tool up at z 0.5 m) ends at rest short of its goal."""
     s = load_scenarios()[number]
     nmpc = Nmpc(robot, NmpcConfig(**NO_BUDGET))
@@ -252,8 +253,8 @@ def test_collision_free_closed_loop(robot, checker, number):
           f"{r.position_error_m[-1]:.4f} m, failures {r.failures}, fallbacks {su['fallbacks']}")
     assert contacts_along(checker, r) == []
     assert r.max_u_violation <= 1e-9 and r.max_joint_violation_rad <= 1e-9
-    if number == 4:
-        assert r.converged
+    if number == 3:
+        assert r.converged and r.settled_at_s < 90.0, r.settled_at_s   # 53 s measured (S_p = 2: no, 180 s)
     else:
         assert not r.converged
         last = np.array([st.q for st in r.states[-20:]])
