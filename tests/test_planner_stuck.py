@@ -5,8 +5,9 @@ itself and its :class:`mmpc.planner.progress.ProgressSupervisor`, the shipped pr
 convergence settings, against the exact kinematic plant (mmpc.nmpc.closed_loop). The goal is
 Table 1's scenario 4 (a half turn of the tool, Rz(pi)), which the planner reaches with its
 half-turn first guess (tests/test_nmpc_closed_loop.py); without it (``half_turn_seed: false``)
-the first solves turn the arm the way with little headroom and it comes to rest a few mm short
-with a wrist joint on its limit (nodes/nmpc/README.md, "Half turns"): reachable, blocked.
+the first solves turn the arm the way with little headroom and it comes to rest 80 mm short with
+q5 and q6 both on their limits (a corner; nodes/nmpc/README.md, "Half turns"): reachable, blocked.
+Measured: stuck at 52.5 s (15 s at rest after its last progress), in about 10 s of wall time.
 """
 from __future__ import annotations
 
@@ -68,4 +69,5 @@ def test_a_goal_blocked_by_a_joint_limit_corner_is_stuck_at_rest_with_every_cons
     assert np.max(np.linalg.norm(window - window[-1], axis=1)) < progress.rest_position_m
     assert "at rest" in stuck.reason and stuck.reseed
     assert stuck.position_error_m > convergence.position_threshold_m or stuck.orientation_error > convergence.orientation_threshold
-    assert np.min(np.minimum(m.q - lo, hi - m.q)) < JOINT_AT_LIMIT_RAD, m.q
+    at_limit = np.flatnonzero(np.minimum(m.q - lo, hi - m.q) < JOINT_AT_LIMIT_RAD)
+    assert at_limit.size >= 2, f"not a joint-limit corner: q {m.q}"   # (q5, q6 measured)
