@@ -33,7 +33,7 @@ def ocp(robot):
 
 
 def random_state(ocp, rng):
-    q = rng.uniform(ocp.q_lower, ocp.q_upper)
+    q = rng.uniform(np.asarray(ocp.robot.q_lower), np.asarray(ocp.robot.q_upper))  # the URDF's joint space
     pose = np.r_[rng.uniform(-2, 2, 2), rng.uniform(-np.pi, np.pi)]
     return pose, q, state_from_measurement(pose, q, ocp.robot)
 
