@@ -5,7 +5,9 @@ reachability study (README, "Reachability") finds no contact-free pose for the t
 1, 2, 7 and 8 in either variant; the rest are reachable. Here: an unreachable goal ends at rest,
 said so (``gave_up`` -> ``unreachable`` in the table) in bounded time, with no contact and no
 violation at the plant; a reachable goal on the real robot's geometry (``pedestal.yaml``,
-scenario 5) converges with no contact, in lockstep and in real time (no deadline missed). Judged from the plant's ground truth and its monitor.
+scenario 5) converges with no contact, in lockstep and in real time (no deadline missed); the
+`paper` variant's scenario 3, whose upper arm rides the chassis row, converges (the rows' terminal
+weight). Judged from the plant's ground truth and its monitor.
 """
 from __future__ import annotations
 
@@ -61,3 +63,15 @@ def test_a_reachable_goal_on_the_real_robot_converges_with_no_contact(tmp_path, 
     _no_violation(r, log)
     if mode == "realtime":
         assert r.summary["deadline_misses"] == 0, r.summary
+
+
+def test_paper_scenario_3_converges_along_the_chassis_row_with_no_contact(tmp_path):
+    """The `paper` variant's scenario 3 (the upper arm's sphere rides the chassis row): with the
+    collision rows' terminal weight (NmpcConfig: S_p = 50) it converges well within 180 s; with the
+    paper's S_p = 2 it ended 2.5 mm short at 180 s (nodes/nmpc/README.md, "The rule")."""
+    r, log = _run(tmp_path, "scenario_3", LAUNCH_DIR / "scenario_3.yaml")
+    assert r.stop.startswith("converged"), f"{r.stop}\n{log_tail(r.log)}"
+    e_p, e_theta = final_errors(log, load_scenarios()[3].reference_pose_zyx)
+    assert e_p < 1e-3 and e_theta < 1e-5, (e_p, e_theta)
+    assert r.summary["settling_time_s"] < 120.0, r.summary   # 53.3 s measured
+    _no_violation(r, log)
