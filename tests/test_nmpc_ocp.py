@@ -186,14 +186,14 @@ def test_config_defaults_are_the_paper_and_validated():
     assert cfg.ee_box_upper_m == (3.0, 3.0, 1.43) and cfg.ee_box_lower_m == (-3.0, -3.0, 0.4)
     assert cfg.eps_manipulability == 1e-6 and cfg.singularity_threshold == 2e-6  # the OCP's, with its margin
     assert NmpcConfig(Q_p=(1.0, 2.0, 3.0)).Q_p_diag.tolist() == [1.0, 2.0, 3.0]
-    # S_p unset: the paper's 2 without the collision rows, 50 with them (the default); set: as given
-    assert cfg.S_p is None and cfg.collision_avoidance and cfg.S_p_diag.tolist() == [50.0] * 3
-    assert NmpcConfig(collision_avoidance=False).S_p_diag.tolist() == [2.0] * 3
-    assert NmpcConfig(S_p=7.0).S_p_diag.tolist() == [7.0] * 3
-    assert NmpcConfig(S_p=(1.0, 2.0, 3.0), collision_avoidance=False).S_p_diag.tolist() == [1.0, 2.0, 3.0]
+    # S_p_collision: the terminal weight while the collision rows are on (None, the default: S_p)
+    assert cfg.S_p_collision is None and cfg.collision_avoidance and cfg.S_p_diag.tolist() == [2.0] * 3
+    assert NmpcConfig(S_p_collision=50.0).S_p_diag.tolist() == [50.0] * 3
+    assert NmpcConfig(S_p_collision=50.0, collision_avoidance=False).S_p_diag.tolist() == [2.0] * 3
+    assert NmpcConfig(S_p=(1.0, 2.0, 3.0), S_p_collision=50.0, collision_avoidance=False).S_p_diag.tolist() == [1.0, 2.0, 3.0]
     for bad in ({"horizon": 0}, {"tau_s": -1.0}, {"R": 0.0}, {"Q_p": (1.0, 2.0)}, {"backend": "fatrop"},
                 {"ee_box_margin_m": (4.0, 0.0, 0.0)}, {"time_budget_s": 0.0}, {"singularity_margin_factor": 0.5},
-                {"ee_box_floor_margin_m": -0.01}, {"ee_box_floor_margin_m": 1.1}, {"S_p": -1.0},
+                {"ee_box_floor_margin_m": -0.01}, {"ee_box_floor_margin_m": 1.1}, {"S_p": -1.0}, {"S_p_collision": (1.0, 2.0)},
                 {"joint_limit_margin_rad": -0.001}):
         with pytest.raises(ConfigError):
             NmpcConfig(**bad)

@@ -18,19 +18,13 @@ import numpy as np
 
 from mmpc.errors import ConfigError
 
-__all__ = ["NmpcConfig", "Backend", "BACKENDS", "S_P_PAPER", "S_P_COLLISION"]
+__all__ = ["NmpcConfig", "Backend", "BACKENDS"]
 
 Backend = Literal["rti", "ipopt"]
 BACKENDS: tuple[str, ...] = ("rti", "ipopt")
 
 Weight = float | tuple[float, ...]
 
-#: the terminal position weight of eq. (13): the paper's (Section 4), and the one the OCP uses when it
-#: carries the collision rows (``S_p`` left at None): with the upper arm's sphere riding the chassis
-#: row, the paper's S_p = 2 leaves a slow mode (a 45 s time constant) and paper scenarios 3 and 5
-#: end 2.5 mm short at 180 s; 50 gives a 9 s one (nodes/nmpc/README.md, "The slow approach")
-S_P_PAPER = 2.0
-S_P_COLLISION = 50.0
 
 
 @dataclass(frozen=True)
@@ -39,10 +33,12 @@ class NmpcConfig:
 
     Problem (eqs. 13-15):
       tau_s, horizon                 sampling time and N
-      Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (13); scalar or diagonal.
-                                     S_p None (the default): the paper's 2 without the collision
-                                     rows, S_P_COLLISION = 50 with them (README: the chassis row
-                                     slows the approach; 50 stalls paper scenario 7 without them)
+      Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (13); scalar or diagonal
+      S_p_collision                  the terminal position weight used instead of S_p while the
+                                     collision rows are on (None: S_p). The paper scenarios 3-6 set
+                                     50 (launch_configs/scenario_3..6.yaml): their upper arm rides
+                                     the chassis row, a slow mode with S_p = 2 (README); with the
+                                     rows off S_p applies, so the paper's OCP stays whole
       joint_limit_margin_rad         the joint limits (15c) the OCP imposes on its predicted stages
                                      are the URDF's backed off by this: a plan that rides a limit
                                      puts the joint on the plant's mechanical stop, where a slow
@@ -146,7 +142,8 @@ class NmpcConfig:
     horizon: int = 5
     Q_p: Weight = 2.0
     Q_theta: Weight = 15.0
-    S_p: Weight | None = None       # None: S_P_PAPER without the collision rows, S_P_COLLISION with them
+    S_p: Weight = 2.0
+    S_p_collision: Weight | None = None
     S_theta: Weight = 15.0
     R: Weight = 1.0
     joint_limit_margin_rad: float = 0.002
@@ -228,7 +225,8 @@ class NmpcConfig:
             raise bad("ipopt_hessian", "'exact' or 'no_singularity_curvature'")
         if self.backend not in BACKENDS:
             raise bad("backend", f"one of {', '.join(BACKENDS)}")
-        for name, n in (("Q_p", 3), ("S_p", 3), ("Q_theta", 9), ("S_theta", 9), ("R", 10)):
+        weights = (("Q_p", 3), ("S_p", 3), ("Q_theta", 9), ("S_theta", 9), ("R", 10))
+        for name, n in weights + ((("S_p_collision", 3),) if self.S_p_collision is not None else ()):
             d = self._diag(name, n)
             if not np.all(d >= 0) or (name == "R" and not np.all(d > 0)):
                 raise bad(name, "non-negative weights (R positive)" )
@@ -243,7 +241,7 @@ class NmpcConfig:
             raise bad("ee_box_floor_margin_m", "a margin >= 0 that leaves a non-empty box")
 
     def _diag(self, name: str, n: int) -> np.ndarray:
-        v = self.S_p_value if name == "S_p" else getattr(self, name)
+        v = self.S_p_value if name == "S_p" else getattr(self, name)   # the OCP's S_p: the rule above
         d = np.full(n, float(v)) if isinstance(v, (int, float)) else np.asarray(v, float).reshape(-1)
         if d.shape != (n,) or not np.all(np.isfinite(d)):
             raise ConfigError(f"NmpcConfig '{name}': expected a scalar or {n} finite numbers, got {v!r}")
@@ -273,10 +271,10 @@ class NmpcConfig:
 
     @property
     def S_p_value(self) -> Weight:
-        """S_p as the OCP uses it: the field, or when None the rule of S_P_PAPER / S_P_COLLISION."""
-        if self.S_p is not None:
-            return self.S_p
-        return S_P_COLLISION if self.collision_avoidance else S_P_PAPER
+        """S_p as the OCP uses it: S_p_collision while the collision rows are on and it is set, else S_p."""
+        if self.collision_avoidance and self.S_p_collision is not None:
+            return self.S_p_collision
+        return self.S_p
 
     @property
     def S_p_diag(self) -> np.ndarray:
