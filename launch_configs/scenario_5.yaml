@@ -3,13 +3,6 @@
 # and the reference come from launch_configs/scenarios/table1.yaml by the scenario id.
 #   mmpc launch launch_configs/scenario_5.yaml          # the whole stack, until converged or 180 s
 #   mmpc scenarios --only 5                             # the same, then the summary table and figures
-include: common.yaml
+include: [common.yaml, scenarios/chassis_row.yaml]   # the chassis row's terminal weight
 description: "Table 1 scenario 5: [-2, 0, 1.42, 0, 0, 0] -> [0, 0, 0.5, 0, 0, pi/2]"
 scenario: 5
-# With the collision rows (common.yaml) the upper arm's covering sphere rides the chassis row on
-# the final approach, a slow mode with the paper's terminal weight (2.5 mm short at 180 s in 3 and 5;
-# 4 and 6 at 144 s): a terminal weight of 50 while the rows are on ends it (settled at 53-57 s).
-# Without the rows (--set nodes.planner.params.nmpc.collision_avoidance=false) the paper's S_p = 2
-# applies: the paper's OCP whole. nodes/nmpc/README.md, "The terminal weight with the collision rows".
-nodes:
-  planner: {params: {nmpc: {S_p_collision: 50.0}}}

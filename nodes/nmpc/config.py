@@ -36,7 +36,8 @@ class NmpcConfig:
       Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (13); scalar or diagonal
       S_p_collision                  the terminal position weight used instead of S_p while the
                                      collision rows are on (None: S_p). The paper scenarios 3-6 set
-                                     50 (launch_configs/scenario_3..6.yaml): their upper arm rides
+                                     50 (launch_configs/scenarios/chassis_row.yaml, included by
+                                     scenario_3..6.yaml): their upper arm rides
                                      the chassis row, a slow mode with S_p = 2 (README); with the
                                      rows off S_p applies, so the paper's OCP stays whole
       joint_limit_margin_rad         the joint limits (15c) the OCP imposes on its predicted stages
