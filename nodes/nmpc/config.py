@@ -26,6 +26,7 @@ BACKENDS: tuple[str, ...] = ("rti", "ipopt")
 Weight = float | tuple[float, ...]
 
 
+
 @dataclass(frozen=True)
 class NmpcConfig:
     """The OCP of eq. (15) and how it is solved. Defaults reproduce Section 4 of the paper.
@@ -33,6 +34,19 @@ class NmpcConfig:
     Problem (eqs. 13-15):
       tau_s, horizon                 sampling time and N
       Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (13); scalar or diagonal
+      S_p_collision                  the terminal position weight used instead of S_p while the
+                                     collision rows are on (None: S_p). The paper scenarios 3-6 set
+                                     50 (launch_configs/scenarios/chassis_row.yaml, included by
+                                     scenario_3..6.yaml): their upper arm rides
+                                     the chassis row, a slow mode with S_p = 2 (README); with the
+                                     rows off S_p applies, so the paper's OCP stays whole
+      joint_limit_margin_rad         the joint limits (15c) the OCP imposes on its predicted stages
+                                     are the URDF's backed off by this: a plan that rides a limit
+                                     puts the joint on the plant's mechanical stop, where a slow
+                                     drive cannot pull it off and the chain around it does not
+                                     follow its commands (PyBullet: paper scenario 7 parked 0.9 mm
+                                     short, README); real controllers keep software limits inside
+                                     the stops alike. 0: the paper's limits
       ee_box_lower_m/upper_m         the end-effector box of X (world frame)
       ee_box_margin_m                the box is backed off by this on predicted stages: the
                                      worst one-step error of the Euler model at the speed
@@ -130,8 +144,10 @@ class NmpcConfig:
     Q_p: Weight = 2.0
     Q_theta: Weight = 15.0
     S_p: Weight = 2.0
+    S_p_collision: Weight | None = None
     S_theta: Weight = 15.0
     R: Weight = 1.0
+    joint_limit_margin_rad: float = 0.002
     ee_box_lower_m: tuple[float, float, float] = (-3.0, -3.0, 0.4)
     ee_box_upper_m: tuple[float, float, float] = (3.0, 3.0, 1.43)
     ee_box_margin_m: tuple[float, float, float] = (0.013, 0.013, 0.007)
@@ -200,17 +216,18 @@ class NmpcConfig:
             raise bad("singularity_check_factor", "a number in [1, singularity_margin_factor]")
         if not 0.0 < self.half_turn_threshold_rad < math.pi:
             raise bad("half_turn_threshold_rad", "a number in (0, pi)")
-        for name in ("collision_margin_m", "collision_self_margin_m"):
+        for name in ("collision_margin_m", "collision_self_margin_m", "joint_limit_margin_rad"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise bad(name, "a finite number >= 0 (m)")
+                raise bad(name, "a finite number >= 0 (" + name.rsplit("_", 1)[1] + ")")
         if self.singularity_form not in ("det", "log_det"):
             raise bad("singularity_form", "'det' or 'log_det'")
         if self.ipopt_hessian not in ("exact", "no_singularity_curvature"):
             raise bad("ipopt_hessian", "'exact' or 'no_singularity_curvature'")
         if self.backend not in BACKENDS:
             raise bad("backend", f"one of {', '.join(BACKENDS)}")
-        for name, n in (("Q_p", 3), ("S_p", 3), ("Q_theta", 9), ("S_theta", 9), ("R", 10)):
+        weights = (("Q_p", 3), ("S_p", 3), ("Q_theta", 9), ("S_theta", 9), ("R", 10))
+        for name, n in weights + ((("S_p_collision", 3),) if self.S_p_collision is not None else ()):
             d = self._diag(name, n)
             if not np.all(d >= 0) or (name == "R" and not np.all(d > 0)):
                 raise bad(name, "non-negative weights (R positive)" )
@@ -225,7 +242,7 @@ class NmpcConfig:
             raise bad("ee_box_floor_margin_m", "a margin >= 0 that leaves a non-empty box")
 
     def _diag(self, name: str, n: int) -> np.ndarray:
-        v = getattr(self, name)
+        v = self.S_p_value if name == "S_p" else getattr(self, name)   # the OCP's S_p: the rule above
         d = np.full(n, float(v)) if isinstance(v, (int, float)) else np.asarray(v, float).reshape(-1)
         if d.shape != (n,) or not np.all(np.isfinite(d)):
             raise ConfigError(f"NmpcConfig '{name}': expected a scalar or {n} finite numbers, got {v!r}")
@@ -252,6 +269,13 @@ class NmpcConfig:
     @property
     def Q_theta_diag(self) -> np.ndarray:
         return self._diag("Q_theta", 9)
+
+    @property
+    def S_p_value(self) -> Weight:
+        """S_p as the OCP uses it: S_p_collision while the collision rows are on and it is set, else S_p."""
+        if self.collision_avoidance and self.S_p_collision is not None:
+            return self.S_p_collision
+        return self.S_p
 
     @property
     def S_p_diag(self) -> np.ndarray:
