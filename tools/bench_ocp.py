@@ -73,6 +73,15 @@ def add_arguments(parser) -> None:
     g.add_argument("--scaling-scenarios", type=_ints, default=[1, 7], help="scenarios whose states the scaling replays")
     g.add_argument("--scaling-steps", type=int, default=40, help="states per scaling scenario (default 40)")
     g.add_argument("--no-scaling", action="store_true", help="skip the horizon scaling")
+    g.add_argument("--horizon", type=int, default=5, help="N of the closed loop (default 5, the paper's)")
+    g.add_argument("--tau", type=float, default=None, dest="tau_s", help="tau_s of the closed loop (default the paper's)")
+    g.add_argument("--no-budgets", action="store_true",
+                   help="the closed loop without the wall-clock budgets (deterministic: the machine's load cannot "
+                        "cut an iteration short)")
+    g.add_argument("--profile", action="store_true",
+                   help="instead: where the CPU time of one RTI solve goes (linearisation, QP, HPIPM, line search, "
+                        "broad phase, next-instant checks, the rest), at each of --horizons, collision rows on and off, "
+                        "over the replayed states of --scaling-scenarios")
     g.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
@@ -118,7 +127,7 @@ def _build(robot, backend: str, **changes):
 
 
 def bench_closed_loop(robot, scenarios: list[int], backends: list[str], t_max_s: float, hold_s: float,
-                      variant: str, progress=None) -> tuple[dict, dict]:
+                      variant: str, progress=None, **changes) -> tuple[dict, dict]:
     """Closed-loop solve statistics per backend; also returns the fast loop's states per scenario."""
     from mmpc.model.scenarios import load_scenarios
     from mmpc.nmpc.closed_loop import run_scenario
@@ -126,7 +135,7 @@ def bench_closed_loop(robot, scenarios: list[int], backends: list[str], t_max_s:
     table = load_scenarios(variant=variant)
     nmpcs, builds = {}, {}
     for b in backends:
-        nmpcs[b], builds[b] = _build(robot, b)
+        nmpcs[b], builds[b] = _build(robot, b, **changes)
     per = {b: {"times": [], "cpu": [], "iterations": [], "failures": 0, "fallbacks": {"none": 0, "shifted": 0, "zero": 0},
                "scenarios": {}} for b in backends}
     states = {}
@@ -187,7 +196,8 @@ def _table(report: dict) -> str:
     lines = []
     cl = report["closed_loop"]
     backends = list(cl)
-    lines.append(f"OCP benchmark: {report['machine']}; scenarios {report['scenarios']}, N = 5, tau = 0.15 s")
+    lines.append(f"OCP benchmark: {report['machine']}; scenarios {report['scenarios']}, N = {report.get('horizon', 5)}, "
+                 f"tau = {report.get('tau_s') or 0.15} s")
     lines.append(f"load average at start / end: {report['load_start']} / {report.get('load_end')} "
                  "(wall times include other processes' load; CPU times do not)")
     lines.append("")
@@ -248,12 +258,18 @@ def run(args: argparse.Namespace) -> int:
         return _start_goals(robot, args)
     if getattr(args, "contacts", False):
         return _contacts(robot, args)
+    if getattr(args, "profile", False):
+        return _profile(robot, args)
     load0 = _load()
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print("  ..", m, flush=True))
     t0 = time.perf_counter()
-    cl, states = bench_closed_loop(robot, args.scenarios, args.backends, args.t_max_s, args.hold_s, args.variant, say)
+    changes = {"horizon": args.horizon, **({"tau_s": args.tau_s} if args.tau_s else {}),
+               **({"time_budget_s": None, "rti_iteration_budget_s": None} if args.no_budgets else {})}
+    cl, states = bench_closed_loop(robot, args.scenarios, args.backends, args.t_max_s, args.hold_s, args.variant, say,
+                                   **changes)
     report = {"machine": _machine(), "load_start": load0,
-              "command": "mmpc bench " + " ".join(sys.argv[2:]), "scenarios": args.scenarios, "closed_loop": cl}
+              "command": "mmpc bench " + " ".join(sys.argv[2:]), "scenarios": args.scenarios, "closed_loop": cl,
+              "horizon": args.horizon, "tau_s": args.tau_s}
     if "rti" in cl and "ipopt" in cl:
         ratio = cl["rti"]["median_ms"] / cl["ipopt"]["median_ms"]
         report["ratio"] = {"fast_over_ipopt_median": ratio, "speedup_median": 1.0 / ratio}
@@ -333,4 +349,64 @@ def _contacts(robot, args) -> int:
                   f"{float(np.min(r.manipulability[1:])):.2e}", flush=True)
     finally:
         checker.close()
+    return 0
+
+
+def bench_profile(robot, states: dict, horizons: list[int], collisions: tuple[bool, ...] = (True, False)) -> dict:
+    """Per (N, collision rows): medians over the replayed states of the CPU time of each part of a
+    solve (``Nmpc.profile``), the whole solve's CPU time and the rest (Python around the parts)."""
+    from mmpc.nmpc import Nmpc, NmpcConfig
+
+    out: dict = {}
+    for N in horizons:
+        for col in collisions:
+            nmpc = Nmpc(robot, NmpcConfig(horizon=N, collision_avoidance=col, time_budget_s=None,
+                                          rti_iteration_budget_s=None))
+            rows: list[dict] = []
+            for ref, seq in states.values():
+                nmpc.reset()
+                for m in seq:
+                    r = nmpc.solve(m, ref)
+                    prof = {k: v for k, v in nmpc.profile.items()}
+                    prof["total_s"] = r.solve_cpu_time_s
+                    prof["sqp_iterations"] = r.iterations
+                    prof["failed"] = float(r.status != 0)
+                    rows.append(prof)
+            keys = sorted({k for row in rows for k in row})
+            med = {k: float(np.median([row.get(k, 0.0) for row in rows])) for k in keys}
+            timed = [k for k in keys if k.endswith("_s") and k not in ("total_s", "hpipm_s")]
+            rest = [row["total_s"] - sum(row.get(k, 0.0) for k in timed) for row in rows]
+            med["rest_s"] = float(np.median(rest))
+            med["mean_sqp_iterations"] = float(np.mean([row["sqp_iterations"] for row in rows]))
+            med["failures"] = int(sum(row["failed"] for row in rows))
+            out[f"N={N} collisions={'on' if col else 'off'}"] = med
+    return out
+
+
+def _profile(robot, args) -> int:
+    """``--profile``: the breakdown table of bench_profile, on the first --scaling-steps states of
+    each --scaling-scenarios (visited by the N = 5 loop without budgets)."""
+    from mmpc.model.scenarios import load_scenarios
+    from mmpc.nmpc import Nmpc, NmpcConfig
+    from mmpc.nmpc.closed_loop import run_scenario
+
+    table = load_scenarios(variant=args.variant)
+    loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    states = {}
+    for s in args.scaling_scenarios:
+        r = run_scenario(table[s], loop, t_max_s=args.scaling_steps * loop.config.tau_s, hold_s=0.0, keep_states=True)
+        states[s] = ((table[s].p_ref, table[s].R_ref), r.states[: args.scaling_steps])
+    load0 = _load()
+    report = {"machine": _machine(), "load_start": load0, "parts": bench_profile(robot, states, args.horizons),
+              "load_end": _load()}
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    parts = ("linearisation_s", "qp_s", "hpipm_s", "line_search_s", "broad_phase_s", "safe_step_s", "rest_s", "total_s")
+    print(f"RTI solve, CPU ms (medians per solve over {sum(len(v[1]) for v in states.values())} states of scenarios "
+          f"{args.scaling_scenarios}, no budgets); load {load0} -> {report['load_end']}")
+    print(f"  {'':<24}" + "".join(f"{p[:-2]:>14}" for p in parts) + f"{'SQP it':>9}{'QP it':>8}{'fail':>6}")
+    for name, med in report["parts"].items():
+        print(f"  {name:<24}" + "".join(f"{med.get(p, 0.0) * 1e3:>14.3f}" for p in parts)
+              + f"{med['mean_sqp_iterations']:>9.2f}{med.get('qp_iterations', 0.0):>8.1f}{med['failures']:>6}")
     return 0

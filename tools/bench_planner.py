@@ -61,6 +61,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=int, default=5, help="first periods not counted (default 5)")
     parser.add_argument("--stack", action="store_true",
                         help="measure the real stack (launch_configs/realtime.yaml, scenario 1 to convergence) instead")
+    parser.add_argument("--lockstep-vs-inprocess", action="store_true",
+                        help="instead: --scenario's shipped launch file through the lockstep stack and the same "
+                             "NMPC in the in-process loop, one after the other: the solve times side by side")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="--lockstep-vs-inprocess: launch-file override (as `mmpc launch --set`; repeatable)")
     parser.add_argument("--out", default=None, help="--stack: where the run's log goes (default: a temporary folder)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -257,6 +262,64 @@ def bench_stack(out: Path | None = None) -> dict:
             "solve_ms": solve, "planner_overhead_estimate_ms": loop["median"] - est["median"] - solve["median"]}
 
 
+def solve_times_from_mcap(path: Path) -> np.ndarray:
+    """Every ``solver_stats.solve_time_s`` of a run's log, s."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from mmpc.msgs import topics
+
+    name = topics.topic("solver_stats").ros_name
+    with open(path, "rb") as f:
+        return np.array([msg.solve_time_s for _, _, _, msg in
+                         make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[name])])
+
+
+def bench_lockstep_vs_inprocess(scenario: int, sets: list[str] = (), out: Path | None = None) -> dict:
+    """The solve inside the lockstep stack against the same NMPC in-process (ms, one run each, back to back).
+
+    Both use the planner's NmpcConfig from the scenario's launch file (with ``sets``) without the
+    wall-clock budgets, as the lockstep planner builds it; the in-process loop is the exact
+    kinematic plant (mmpc.nmpc.closed_loop), so its states differ from the stack's (PyBullet,
+    sensor noise) a little: the medians are comparable, not solve by solve."""
+    import dataclasses
+
+    from mmpc.model.robot import cached_robot
+    from mmpc.model.scenarios import load_scenarios
+    from mmpc.nmpc import Nmpc
+    from mmpc.nmpc.closed_loop import run_scenario
+    from mmpc import config
+    from mmpc.planner.params import PlannerParams
+    from mmpc.runtime.launch_file import load_launch_file
+    from mmpc.tools.scenarios import RunRequest, run_scenarios, scenario_file
+
+    path = scenario_file(scenario)
+    plan = load_launch_file(path, overrides=config.parse_set(list(sets)))
+    (planner,) = [n for n in plan.nodes if n.kind == "planner"]
+    params = config.from_dict(PlannerParams, planner.params, source=f"{path}: planner")
+    nmpc_cfg = dataclasses.replace(params.nmpc, time_budget_s=None, rti_iteration_budget_s=None)
+    robot = cached_robot(params.variant)
+    nmpc = Nmpc(robot, nmpc_cfg)
+    sc = load_scenarios(variant=robot.variant)[scenario]
+    t_limit = float(plan.nodes[[n.kind for n in plan.nodes].index("plant")].params.get("stop_after_s", 180.0))
+    r = run_scenario(sc, nmpc, t_max_s=t_limit, hold_s=1.0)
+    inproc = r.solve_time_s
+    del nmpc
+    out = Path(out) if out else Path(tempfile.mkdtemp(prefix="mmpc-bench-lockstep-"))
+    (run,) = run_scenarios([RunRequest(f"scenario_{scenario}", path)], out, mode="lockstep", extra_sets=list(sets),
+                           figures=False)
+    stack = solve_times_from_mcap(run.mcap)
+
+    def fig(a):
+        a = np.asarray(a) * 1e3
+        return {"n": int(a.size), "median": float(np.median(a)), "mean": float(np.mean(a)),
+                "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
+
+    st, ip = fig(stack), fig(inproc)
+    return {"scenario": scenario, "sets": list(sets), "stack_ms": st, "inprocess_ms": ip, "mcap": str(run.mcap),
+            "stop": run.stop, "ratio_median": st["median"] / ip["median"], "ratio_p99": st["p99"] / ip["p99"]}
+
+
 def _echo_round_trip_ms(sess, pong_in, ping, n: int, timeout_s: float = 5.0) -> float | None:
     """A Command to the echo node and back (put -> answer received, wall clocks of this process), ms."""
     ping.joint_velocities[0] = float(n)
@@ -288,6 +351,20 @@ def _planner_latency_figures(diag_in) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     if args.stack:
         return _run_stack(args)
+    if args.lockstep_vs_inprocess:
+        out = bench_lockstep_vs_inprocess(args.scenario, args.set, args.out)
+        if args.json:
+            print(json.dumps(out, indent=2))
+            return 0
+        print(f"solve times, scenario {out['scenario']} ({' '.join(out['sets']) or 'the shipped launch file'}): "
+              f"lockstep stack ({out['stop']}) vs the same NMPC in-process")
+        print(f"  {'ms':12s} {'n':>6s} {'median':>8s} {'mean':>8s} {'p99':>8s} {'max':>8s}")
+        for label, key in (("stack", "stack_ms"), ("in-process", "inprocess_ms")):
+            f = out[key]
+            print(f"  {label:12s} {f['n']:6d} {f['median']:8.3f} {f['mean']:8.3f} {f['p99']:8.3f} {f['max']:8.3f}")
+        print(f"  ratio stack / in-process: median {out['ratio_median']:.3f}, p99 {out['ratio_p99']:.3f};  "
+              f"log: {out['mcap']}")
+        return 0
     out = bench_latency(args.periods, args.scenario, args.backend, args.poll_s, args.warmup, args.timing, args.stream_hz)
     if args.json:
         print(json.dumps(out, indent=2))

@@ -32,7 +32,12 @@ from mmpc.nmpc.codegen import CompileInfo, compile_functions
 from mmpc.nmpc.config import NmpcConfig
 from mmpc.nmpc.ocp import NP_REF, NmpcOcp, StageFunctions
 
-__all__ = ["Status", "SolveOutcome", "RtiBackend", "IpoptBackend", "make_backend"]
+__all__ = ["Status", "SolveOutcome", "RtiBackend", "IpoptBackend", "make_backend", "PROFILE_KEYS"]
+
+#: The parts of one RTI solve that ``RtiBackend.profile`` times (CPU s; qp_iterations: HPIPM's, summed):
+#: the linearisation (g and its Jacobian), the QP call (CasADi's interface and HPIPM), of which
+#: HPIPM's own solver time, and the line search's trial points.
+PROFILE_KEYS = ("linearisation_s", "qp_s", "hpipm_s", "line_search_s", "qp_iterations")
 
 #: HPIPM bounds every variable (CasADi's interface); an infinite bound is replaced by this. With
 #: CasADi's default, 1e8, HPIPM cannot bring its complementarity gap below ~1e-9 (measured: it
@@ -86,6 +91,7 @@ class RtiBackend:
         w, pm = ca.MX.sym("w", ocp.nw), ca.MX.sym("p", ocp.np)
         g, self.lbg, self.ubg = ocp.constraints(w, pm, fns)
         self._lin = ca.Function("rti_lin", [w, pm], [g, ca.jacobian(g, w)], ["w", "p"], ["g", "jac_g"])
+        self._g = ca.Function("rti_g", [w, pm], [g], ["w", "p"], ["g"])   # the line search's trial points
         # objective: value and gradient; its Hessian (Gauss-Newton, exact here) depends on p only
         ws, ps = ca.SX.sym("w", ocp.nw), ca.SX.sym("p", ocp.np)
         f = ocp.objective(ws, ps)
@@ -101,7 +107,11 @@ class RtiBackend:
         self._H_rows = self._H_cols = self._H_vals = None
         self._f0 = 0.0
         jac_sp = self._lin.sparsity_out(1)
+        self.profile: dict[str, float] = dict.fromkeys(PROFILE_KEYS, 0.0)   # the last solve's
         self._qp = ca.conic("rti_qp", "hpipm", {"h": hess_f.sparsity(), "a": jac_sp}, self._qp_options(ocp, config))
+        # the stopping test looks at the step of the first rti_step_stages stages (all: None)
+        n_test = config.rti_step_stages
+        self._step_test_n = ocp.nw if n_test is None or n_test >= ocp.N else n_test * ocp.block
         self.build_time_s = time.perf_counter() - t0
 
     @staticmethod
@@ -123,12 +133,21 @@ class RtiBackend:
         w, lam_g, lam_w = w0.copy(), lam_g0.copy(), lam_w0.copy()
         n_iter = max_iterations or cfg.rti_iterations
         status, text, converged, it = Status.SOLVED, "rti step", False, 0
+        prof = self.profile = dict.fromkeys(PROFILE_KEYS, 0.0)   # CPU s of this solve, by part
+        clock = time.process_time
         for it in range(1, n_iter + 1):
+            c0 = clock()
             g, jac_g = self._lin(w, p)
             g = g.full().ravel()
+            c1 = clock()
             r = self._qp(h=self._H, g=self._c + self._H_times(w), a=jac_g, lba=self.lbg - g, uba=self.ubg - g,
                          lbx=lbw - w, ubx=ubw - w)
             stats = self._qp.stats()
+            c2 = clock()
+            prof["linearisation_s"] += c1 - c0
+            prof["qp_s"] += c2 - c1
+            prof["hpipm_s"] += float(stats.get("t_proc_solver", 0.0))
+            prof["qp_iterations"] += float(stats.get("iter_count", 0))
             if not stats.get("success", False):
                 text = f"qp failed (hpipm status {stats.get('return_status', '?')}) at iteration {it}"
                 if it == 1 or not cfg.rti_keep_iterate:
@@ -142,8 +161,11 @@ class RtiBackend:
                 break
             lam_g = r["lam_a"].full().ravel()
             lam_w = r["lam_x"].full().ravel()
-            w += dw                                   # full steps (no globalisation: see the README)
-            if np.max(np.abs(dw)) < cfg.rti_step_tol:
+            c3 = clock()
+            alpha = self._line_search(w, dw, g, lam_g, p) if cfg.rti_line_search else 1.0
+            prof["line_search_s"] += clock() - c3
+            w += alpha * dw if alpha != 1.0 else dw
+            if np.max(np.abs(dw[: self._step_test_n])) < cfg.rti_step_tol:
                 converged, text = True, f"converged (step < {cfg.rti_step_tol:g})"
                 break
             elapsed = time.perf_counter() - t0
@@ -156,6 +178,34 @@ class RtiBackend:
             text = "rti step" if n_iter == 1 else f"iteration limit ({n_iter})"
         cost = self._f0 + float(self._c @ w + 0.5 * w @ self._H_times(w)) if status == Status.SOLVED else float("nan")
         return SolveOutcome(w, lam_g, lam_w, status, text, it, cost, converged)
+
+    def _violation(self, g: np.ndarray) -> np.ndarray:
+        return np.maximum(self.lbg - g, 0.0) + np.maximum(g - self.ubg, 0.0)
+
+    def _line_search(self, w: np.ndarray, dw: np.ndarray, g: np.ndarray, lam_g: np.ndarray, p: np.ndarray) -> float:
+        """Backtracking on the exact-penalty merit f(w) + nu |viol g(w)|_1 (Armijo, halving, at most
+        ``rti_line_search_steps`` trials). The Gauss-Newton Hessian lacks the dynamics' curvature
+        (eq. 11 is bilinear in q and u), which the multipliers scale up with the horizon: full
+        steps then cycle (measured at N = 40: every solve at its iteration limit). A step of the
+        QP is a descent direction of the merit, so a short enough one decreases it."""
+        nu = 1.1 * float(np.max(np.abs(lam_g), initial=0.0)) + 1.0
+        self._nu = nu = max(nu, 0.5 * (getattr(self, "_nu", 0.0) + nu))
+        Hw = self._H_times(w)
+        f0 = float(self._c @ w + 0.5 * w @ Hw)
+        v0 = float(np.sum(self._violation(g)))
+        phi0 = f0 + nu * v0
+        slope = float((self._c + Hw) @ dw) - nu * v0      # the linearised step removes the violation
+        if slope >= 0.0:
+            return 1.0
+        alpha = 1.0
+        for _ in range(self.config.rti_line_search_steps):
+            wt = w + alpha * dw
+            gt = self._g(wt, p).full().ravel()
+            phi = float(self._c @ wt + 0.5 * wt @ self._H_times(wt)) + nu * float(np.sum(self._violation(gt)))
+            if phi <= phi0 + 1e-4 * alpha * slope:
+                return alpha
+            alpha *= 0.5
+        return alpha
 
     def _H_times(self, w: np.ndarray) -> np.ndarray:
         """H w with the sparse H (block diagonal; a dense product would cost O(n^2) and threads)."""

@@ -106,6 +106,10 @@ class NmpcConfig:
                                      iterate of the QPs that solved (as the iteration budget does)
                                      instead of failing the solve (issue 18: HPIPM's iteration limit
                                      at the 9th SQP iteration froze two random goals at their start)
+      rti_line_search, rti_line_search_steps
+                                     backtrack each SQP step on the exact-penalty merit function
+                                     (halving, at most this many trials): full Gauss-Newton steps
+                                     cycle at long horizons (issue 14; README)
       qp_max_iter, qp_tol            HPIPM's iteration limit and complementarity tolerance ("rti")
       max_iter, ipopt_tol            IPOPT's iteration limit and tolerance
       ipopt_hessian                  "exact" (the paper's IPOPT) or "no_singularity_curvature": the
@@ -159,6 +163,9 @@ class NmpcConfig:
     rti_step_tol: float = 1e-2
     rti_iteration_budget_s: float | None = 0.013  # 10 iterations with four (15e) rows a stage: README
     rti_keep_iterate: bool = True
+    rti_line_search: bool = True
+    rti_step_stages: int | None = None
+    rti_line_search_steps: int = 4
     qp_max_iter: int = 50
     qp_tol: float = 1e-10
     max_iter: int = 200
@@ -184,7 +191,7 @@ class NmpcConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise bad(name, "a finite number > 0")
         for name in ("horizon", "rti_iterations", "qp_max_iter", "max_iter", "singularity_substeps", "collision_substeps",
-                     "collision_rows_self", "collision_rows_world", "collision_rows_footprint"):
+                     "collision_rows_self", "collision_rows_world", "collision_rows_footprint", "rti_line_search_steps"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise bad(name, "an integer >= 1")

@@ -143,6 +143,9 @@ class Nmpc:
         self._ref: tuple[np.ndarray, np.ndarray] | None = None
         self._predict = ocp.model.f_mm_fn
         self._obstacles: tuple[Obstacle, ...] = ()
+        #: CPU s of the last solve's parts (broad phase, the backend's PROFILE_KEYS, the next-instant
+        #: checks of _safe_step); ``mmpc bench --profile`` tabulates them
+        self.profile: dict[str, float] = {}
         self.build_time_s = time.perf_counter() - t0
 
     def set_obstacles(self, obstacles) -> None:
@@ -197,12 +200,15 @@ class Nmpc:
         self._set_first_substep_bounds(x_hat)
         self._w[ocp.x_slice(0)] = x_hat
         collision_params = None
+        c0 = time.process_time()
         if ocp.collision is not None:   # broad phase: the nearest candidate rows over the first guess
             X_guess, _ = ocp.unpack(self._w)
             collision_params = ocp.collision.select(X_guess, self._obstacles)
+        self.profile = {"broad_phase_s": time.process_time() - c0}
         p = ocp.parameters(p_ref, R_ref, collision_params)
         budget = cfg.time_budget_s
         out = self.backend.solve(self._w, self._lam_g, self._lam_w, self._lbw, self._ubw, p, budget)
+        self.profile.update(getattr(self.backend, "profile", {}))
         status, text = out.status, out.status_text
         if status == Status.SOLVED and budget is not None and time.perf_counter() - t0[0] > budget:
             status, text = Status.TIME_BUDGET, f"{text}; took longer than the budget {budget:g} s"
@@ -213,7 +219,9 @@ class Nmpc:
                 status, text = Status.OUTSIDE_U, f"command outside U by {violation:.3g} (relative)"
             clipped = violation > 0.0
         if status == Status.SOLVED:
+            c0 = time.process_time()
             u_cmd, fraction, status, text = self._safe_step(x_hat, measured, u_cmd, text)
+            self.profile["safe_step_s"] = time.process_time() - c0
         if status != Status.SOLVED:
             return self._fallback(t0, status, text, out, x_hat, measured, p_ref, R_ref, cold, seeded)
         # success: keep the solution as the warm start and as the plan for the fallback

@@ -44,6 +44,7 @@ state is received (the time is logged).
 from __future__ import annotations
 
 import collections
+import gc
 import time
 
 import numpy as np
@@ -106,6 +107,10 @@ class PlannerNode(Node):
         self._progress_figures: dict = {}
         self.report("progress", diag.OK, "no goal pursued yet" if p.progress.enabled else "supervision off",
                     self._progress_figures)
+        # issue 14: the solver's objects (CasADi, pinocchio, numpy) never die; frozen, the collector
+        # no longer walks them, and on_state runs with it off (a collection waits for the idle loop)
+        gc.collect()
+        gc.freeze()
 
     # ------------------------------------------------------------------ inputs
     def on_reference(self, rx: Received) -> None:
@@ -120,6 +125,13 @@ class PlannerNode(Node):
             self._report_now("goal", diag.WARN, verdict.reason)
 
     def on_state(self, rx: Received) -> None:
+        gc.disable()  # no collection pause between a state and its command (setup's comment)
+        try:
+            self._on_state(rx)
+        finally:
+            gc.enable()
+
+    def _on_state(self, rx: Received) -> None:
         rx = self.state_in.latest() or rx  # act on the newest snapshot waiting
         snapshot = messages.snapshot_from_msg(rx.msg)
         self._last_state_stamp_ns = snapshot.stamp_ns
