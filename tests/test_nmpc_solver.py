@@ -228,3 +228,36 @@ def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot,
         fraction = r.step_fraction
         assert fraction < 1.0 and np.allclose(r.qdot, fraction * qdot_bad)
     assert robot.manipulability(q0 + tau * r.qdot) >= min(nmpc.config.eps_manipulability, robot.manipulability(q0))
+
+
+def _long_horizon_iterations(robot, scenarios, line_search: bool) -> list[int]:
+    """SQP iterations of N = 40 solves (at most 10 each, no budgets) along the first states of
+    scenario 7's N = 5 loop."""
+    s = scenarios[7]
+    loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    states = run_scenario(s, loop, t_max_s=12 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states
+    nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None,
+                                  rti_line_search=line_search))
+    return [nmpc.solve(m, (s.p_ref, s.R_ref)).iterations for m in states[:12]]
+
+
+@pytest.mark.slow
+def test_line_search_ends_the_full_step_cycles_at_a_long_horizon(robot, scenarios):
+    """Full Gauss-Newton steps cycle at N = 40 (measured: every solve of scenario 7's first 40
+    states at the iteration limit, the steps alternating); backtracking on the merit converges."""
+    full = _long_horizon_iterations(robot, scenarios, line_search=False)
+    searched = _long_horizon_iterations(robot, scenarios, line_search=True)
+    assert sum(i >= 10 for i in full) >= 8, full
+    assert sum(i < 10 for i in searched) >= 8 and sum(searched) < sum(full), searched
+
+
+def test_profile_parts_of_a_solve(robot, scenarios, fast):
+    """Nmpc.profile: every part timed, none negative, together no more than the solve's CPU time."""
+    s = scenarios[3]
+    r = fast.solve(start_of(robot, s), (s.p_ref, s.R_ref))
+    prof = fast.profile
+    parts = ("broad_phase_s", "linearisation_s", "qp_s", "line_search_s", "safe_step_s")
+    assert set(parts) | {"hpipm_s", "qp_iterations"} <= set(prof)
+    assert all(prof[k] >= 0.0 for k in prof)
+    assert prof["qp_iterations"] >= r.iterations and prof["hpipm_s"] <= prof["qp_s"] + 1e-4
+    assert sum(prof[k] for k in parts) <= r.solve_cpu_time_s + 1e-4

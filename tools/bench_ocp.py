@@ -37,7 +37,9 @@ def _ints(text: str) -> list[int]:
 #: Solver set-ups the benchmark knows besides the backends themselves: name -> NmpcConfig changes.
 VARIANTS = {"ipopt-nsc": {"backend": "ipopt", "ipopt_hessian": "no_singularity_curvature"},
             # the RTI without the collision rows (issue 13): `--collisions` runs it beside "rti"
-            "rti-nocol": {"backend": "rti", "collision_avoidance": False}}
+            "rti-nocol": {"backend": "rti", "collision_avoidance": False},
+            # the RTI with full Gauss-Newton steps, as before issue 14's line search
+            "rti-fullstep": {"backend": "rti", "rti_line_search": False}}
 
 
 def _names(text: str) -> list[str]:

@@ -163,7 +163,7 @@ class NmpcConfig:
     rti_step_tol: float = 1e-2
     rti_iteration_budget_s: float | None = 0.013  # 10 iterations with four (15e) rows a stage: README
     rti_keep_iterate: bool = True
-    rti_line_search: bool = True
+    rti_line_search: bool = False
     rti_step_stages: int | None = None
     rti_line_search_steps: int = 4
     qp_max_iter: int = 50
