@@ -110,6 +110,9 @@ class NmpcConfig:
                                      backtrack each SQP step on the exact-penalty merit function
                                      (halving, at most this many trials): full Gauss-Newton steps
                                      cycle at long horizons (issue 14; README)
+      shift_simulate_tail            the warm start's new last state is the model's successor of the
+                                     shifted last state under the repeated last control (its defect
+                                     zero), not a copy of it (issue 14)
       qp_max_iter, qp_tol            HPIPM's iteration limit and complementarity tolerance ("rti")
       max_iter, ipopt_tol            IPOPT's iteration limit and tolerance
       ipopt_hessian                  "exact" (the paper's IPOPT) or "no_singularity_curvature": the
@@ -164,6 +167,7 @@ class NmpcConfig:
     rti_iteration_budget_s: float | None = 0.013  # 10 iterations with four (15e) rows a stage: README
     rti_keep_iterate: bool = True
     rti_line_search: bool = False
+    shift_simulate_tail: bool = False
     rti_step_stages: int | None = None
     rti_line_search_steps: int = 4
     qp_max_iter: int = 50

@@ -242,13 +242,22 @@ class Nmpc:
                 or rotation_angle(R_ref, R_old) > self.config.reference_jump_rad)
 
     def _shift_guess(self) -> None:
-        """Shift the previous solution by one stage: [x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N, u_{N-1}, x_N].
+        """Shift the previous solution by one stage: [x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N, u_{N-1}, x_N+],
+        the last control repeated and, with ``shift_simulate_tail``, the new last state its model
+        successor x_N+ = f_mm(x_N, u_{N-1}) (eq. 11; joints clipped into their limits), so that the
+        last defect starts at zero; else x_N repeated.
 
-        (The last control and state are repeated: the slots after the shift still hold them.)
         Multipliers are not shifted: neither HPIPM nor IPOPT (without warm_start_init_point)
         reads them."""
-        n = self.ocp.block
+        ocp = self.ocp
+        n = ocp.block
         self._w[: -n] = self._w[n:].copy()
+        if self.config.shift_simulate_tail:
+            last = ocp.x_slice(self.N)
+            x_prev, u_prev = self._w[ocp.x_slice(self.N - 1)], self._w[ocp.u_slice(self.N - 1)]
+            x_next = np.asarray(self._predict(x_prev, u_prev, self.config.tau_s)).ravel()
+            x_next[12:19] = np.clip(x_next[12:19], ocp.q_lower, ocp.q_upper)
+            self._w[last] = x_next
 
     def _cold_guess(self, x_hat: np.ndarray, measured: MeasuredState, R_ref: np.ndarray) -> bool:
         """The measured state repeated, zero controls; with the half-turn seed if it applies."""
