@@ -261,3 +261,21 @@ def test_profile_parts_of_a_solve(robot, scenarios, fast):
     assert all(prof[k] >= 0.0 for k in prof)
     assert prof["qp_iterations"] >= r.iterations and prof["hpipm_s"] <= prof["qp_s"] + 1e-4
     assert sum(prof[k] for k in parts) <= r.solve_cpu_time_s + 1e-4
+
+
+def test_simulated_tail_starts_the_last_defect_at_zero(robot, scenarios):
+    """shift_simulate_tail: the warm start's new last state is the model's successor (eq. 11) of the
+    shifted last state under the repeated control; without it, a copy (a non-zero last defect)."""
+    s = scenarios[3]
+    for simulate in (True, False):
+        nmpc = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, shift_simulate_tail=simulate,
+                                      collision_avoidance=False))
+        assert nmpc.solve(start_of(robot, s), (s.p_ref, s.R_ref)).success
+        nmpc._shift_guess()
+        X, U = nmpc.ocp.unpack(nmpc._w)
+        successor = np.asarray(nmpc.ocp.model.f_mm_fn(X[-2], U[-1], nmpc.config.tau_s)).ravel()
+        defect = float(np.max(np.abs(successor - X[-1])))
+        if simulate:
+            assert defect < 1e-12
+        else:
+            assert defect > 1e-6 and np.array_equal(X[-1], X[-2])
