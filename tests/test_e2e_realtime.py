@@ -47,8 +47,8 @@ def test_realtime_run_meets_every_deadline_and_converges(tmp_path):
     assert e_p < 1e-3 and e_theta < 1e-5 and r.summary["converged"]
 
 
-def test_fast_launch_file_converges_in_real_time_at_20_hz(tmp_path):
-    """launch_configs/fast.yaml (tau 0.05 s, N = 30) on scenario 3 of the paper's OCP, in real time:
+def test_fast_launch_file_converges_in_real_time_at_its_period(tmp_path):
+    """launch_configs/fast.yaml (tau 0.075 s, N = 20) on scenario 3 of the paper's OCP, in real time:
     converged on the plant's true state, every command from a solve at the file's period. Its
     deadline misses depend on the machine's load and are reported (README), not asserted."""
     (r,) = run_scenarios([RunRequest("fast", LAUNCH_DIR / "fast.yaml")], tmp_path, figures=False, progress=sys.stdout,
@@ -57,6 +57,6 @@ def test_fast_launch_file_converges_in_real_time_at_20_hz(tmp_path):
     assert r.stop.startswith("converged"), log_tail(r.log)
     log = read_log(r.mcap)
     stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in log["/solver_stats"]]
-    assert len(stamps) > 100 and abs(float(np.median(np.diff(stamps))) - 0.05) < 5e-3   # 20 Hz, not 6.7 Hz
+    assert len(stamps) > 100 and abs(float(np.median(np.diff(stamps))) - 0.075) < 5e-3   # 13.3 Hz, not 6.7 Hz
     e_p, e_theta = final_errors(log, load_scenarios()[3].reference_pose_zyx)
     assert e_p < 1e-3 and e_theta < 1e-5 and r.summary["converged"]

@@ -22,7 +22,7 @@ EXERCISED_BY = {
     **{f"scenario_{i}.yaml": "test_e2e_scenarios:test_scenario_converges" for i in SCENARIO_IDS},
     "default.yaml": "test_e2e_determinism:test_lockstep_runs_repeat_their_command_stream",
     "realtime.yaml": "test_e2e_realtime:test_realtime_run_meets_every_deadline_and_converges",
-    "fast.yaml": "test_e2e_realtime:test_fast_launch_file_converges_in_real_time_at_20_hz",
+    "fast.yaml": "test_e2e_realtime:test_fast_launch_file_converges_in_real_time_at_its_period",
     "common.yaml": "test_e2e_scenarios:test_scenario_converges",  # included by every scenario file
     **{f"obstacles_{k}.yaml": "test_obstacles_e2e:test_obstacle_scenario_avoids_its_obstacles"
        for k in ("table", "pillar", "shelf")},
