@@ -301,7 +301,8 @@ def bench_lockstep_vs_inprocess(scenario: int, sets: list[str] = (), out: Path |
     robot = cached_robot(params.variant)
     nmpc = Nmpc(robot, nmpc_cfg)
     sc = load_scenarios(variant=robot.variant)[scenario]
-    t_limit = float(plan.nodes[[n.kind for n in plan.nodes].index("plant")].params.get("stop_after_s", 180.0))
+    (plant,) = [n for n in plan.nodes if n.kind == "plant"]
+    t_limit = float(plant.params.get("stop_after_s", 180.0))
     r = run_scenario(sc, nmpc, t_max_s=t_limit, hold_s=1.0)
     inproc = r.solve_time_s
     del nmpc

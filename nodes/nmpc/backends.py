@@ -108,6 +108,7 @@ class RtiBackend:
         self._f0 = 0.0
         jac_sp = self._lin.sparsity_out(1)
         self.profile: dict[str, float] = dict.fromkeys(PROFILE_KEYS, 0.0)   # the last solve's
+        self._nu = 0.0                                                       # the merit's penalty weight
         self._qp = ca.conic("rti_qp", "hpipm", {"h": hess_f.sparsity(), "a": jac_sp}, self._qp_options(ocp, config))
         # the stopping test looks at the step of the first rti_step_stages stages (all: None)
         n_test = config.rti_step_stages
@@ -189,7 +190,7 @@ class RtiBackend:
         steps then cycle (measured at N = 40: every solve at its iteration limit). A step of the
         QP is a descent direction of the merit, so a short enough one decreases it."""
         nu = 1.1 * float(np.max(np.abs(lam_g), initial=0.0)) + 1.0
-        self._nu = nu = max(nu, 0.5 * (getattr(self, "_nu", 0.0) + nu))
+        self._nu = nu = max(nu, 0.5 * (self._nu + nu))   # never far below the last one (no zig-zag)
         Hw = self._H_times(w)
         f0 = float(self._c @ w + 0.5 * w @ Hw)
         v0 = float(np.sum(self._violation(g)))
