@@ -279,3 +279,19 @@ def test_simulated_tail_starts_the_last_defect_at_zero(robot, scenarios):
             assert defect < 1e-12
         else:
             assert defect > 1e-6 and np.array_equal(X[-1], X[-2])
+
+
+@pytest.mark.slow
+def test_stopping_test_on_the_first_stages_stops_no_later(robot, scenarios):
+    """rti_step_stages = 1: the SQP stops once the first stage's step is small, whatever the tail
+    does: never more iterations than the test on the whole step, and fewer somewhere along the
+    first states of scenario 1 at N = 40 with the line search (its tail cycles, README)."""
+    s = scenarios[1]
+    loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    states = run_scenario(s, loop, t_max_s=12 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states
+    counts = {}
+    for stages in (None, 1):
+        nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None,
+                                      rti_line_search=True, rti_step_stages=stages))
+        counts[stages] = [nmpc.solve(m, (s.p_ref, s.R_ref)).iterations for m in states]
+    assert counts[1][0] <= counts[None][0] and sum(counts[1]) < sum(counts[None]), counts
