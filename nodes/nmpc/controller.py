@@ -143,6 +143,9 @@ class Nmpc:
         self._ref: tuple[np.ndarray, np.ndarray] | None = None
         self._predict = ocp.model.f_mm_fn
         self._obstacles: tuple[Obstacle, ...] = ()
+        #: CPU s of the last solve's parts (broad phase, the backend's PROFILE_KEYS, the next-instant
+        #: checks of _safe_step); ``mmpc bench --profile`` tabulates them
+        self.profile: dict[str, float] = {}
         self.build_time_s = time.perf_counter() - t0
 
     def set_obstacles(self, obstacles) -> None:
@@ -198,12 +201,15 @@ class Nmpc:
         self._set_first_substep_bounds(x_hat)
         self._w[ocp.x_slice(0)] = x_hat
         collision_params = None
+        c0 = time.process_time()
         if ocp.collision is not None:   # broad phase: the nearest candidate rows over the first guess
             X_guess, _ = ocp.unpack(self._w)
             collision_params = ocp.collision.select(X_guess, self._obstacles)
+        self.profile = {"broad_phase_s": time.process_time() - c0}
         p = ocp.parameters(P_ref, R_refs, collision_params)
         budget = cfg.time_budget_s
         out = self.backend.solve(self._w, self._lam_g, self._lam_w, self._lbw, self._ubw, p, budget)
+        self.profile.update(getattr(self.backend, "profile", {}))
         status, text = out.status, out.status_text
         if status == Status.SOLVED and budget is not None and time.perf_counter() - t0[0] > budget:
             status, text = Status.TIME_BUDGET, f"{text}; took longer than the budget {budget:g} s"
@@ -214,7 +220,9 @@ class Nmpc:
                 status, text = Status.OUTSIDE_U, f"command outside U by {violation:.3g} (relative)"
             clipped = violation > 0.0
         if status == Status.SOLVED:
+            c0 = time.process_time()
             u_cmd, fraction, status, text = self._safe_step(x_hat, measured, u_cmd, text)
+            self.profile["safe_step_s"] = time.process_time() - c0
         if status != Status.SOLVED:
             return self._fallback(t0, status, text, out, x_hat, measured, p_ref, R_ref, cold, seeded)
         # success: keep the solution as the warm start and as the plan for the fallback
@@ -235,13 +243,22 @@ class Nmpc:
                 or rotation_angle(R_ref, R_old) > self.config.reference_jump_rad)
 
     def _shift_guess(self) -> None:
-        """Shift the previous solution by one stage: [x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N, u_{N-1}, x_N].
+        """Shift the previous solution by one stage: [x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N, u_{N-1}, x_N+],
+        the last control repeated and, with ``shift_simulate_tail``, the new last state its model
+        successor x_N+ = f_mm(x_N, u_{N-1}) (eq. 11; joints clipped into their limits), so that the
+        last defect starts at zero; else x_N repeated.
 
-        (The last control and state are repeated: the slots after the shift still hold them.)
         Multipliers are not shifted: neither HPIPM nor IPOPT (without warm_start_init_point)
         reads them."""
-        n = self.ocp.block
+        ocp = self.ocp
+        n = ocp.block
         self._w[: -n] = self._w[n:].copy()
+        if self.config.shift_simulate_tail:
+            last = ocp.x_slice(self.N)
+            x_prev, u_prev = self._w[ocp.x_slice(self.N - 1)], self._w[ocp.u_slice(self.N - 1)]
+            x_next = np.asarray(self._predict(x_prev, u_prev, self.config.tau_s)).ravel()
+            x_next[12:19] = np.clip(x_next[12:19], ocp.q_lower, ocp.q_upper)
+            self._w[last] = x_next
 
     def _cold_guess(self, x_hat: np.ndarray, measured: MeasuredState, R_ref: np.ndarray) -> bool:
         """The measured state repeated, zero controls; with the half-turn seed if it applies."""
