@@ -118,3 +118,70 @@ def test_three_goals_of_the_set_converge_through_the_stack(tmp_path):
         if collision_rows:  # the OCP keeps the arm off the chassis (issue 13): no contact on the way either
             assert r.contact_samples == 0, r.deepest_contact
     assert (tmp_path / "goals.md").read_text().count("| yes |") == 3
+
+
+def _synthesize_path(path, q_rows, base_pose, dt_s=0.1):
+    """A log with the plant's ground-truth base pose and joint states only, one sample a row of ``q_rows``."""
+    import math
+
+    from mmpc.logger.recorder import McapRecorder, RunInfo
+    from mmpc.msgs import codec
+    from test_report_summary import T0_NS, Pub, _pose_stamped
+
+    x, y, yaw = base_pose
+    names = list(cached_robot("paper").arm_joint_names)
+    with McapRecorder(path, RunInfo(robot="mm0", seed=1)) as rec:
+        base, joints = Pub(rec, "ground_truth/base_pose", 1), Pub(rec, "joint_states", 2)
+        for k, q in enumerate(q_rows):
+            stamp_ns, log_ns = T0_NS + int(round(k * dt_s * 1e9)), 1_000 + 1_000_000 * k
+            base.send(_pose_stamped(stamp_ns, (x, y, 0.127), (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))), log_ns)
+            joints.send(codec.new("sensor_msgs/msg/JointState", header=codec.header(stamp_ns), name=names,
+                                  position=[float(v) for v in q], velocity=[0.0] * 7, effort=[0.0] * 7), log_ns + 1)
+
+
+def test_path_contacts_sees_the_arm_in_the_chassis_from_the_log_alone(tmp_path):
+    """The CI goal test's contact check can fail: a log whose ground truth folds the upper arm into
+    the chassis (the plant test's posture: shoulder forward, elbow folded) is counted, sample by sample."""
+    from mmpc.tools.bench_goals import path_contacts
+
+    start = load_scenarios()[1]
+    q_clear = np.asarray(start.initial_q, float)
+    q_in = q_clear.copy()
+    q_in[1], q_in[3] = 1.8, 2.4                       # wam_link3 inside base_link (tests/test_plant_contacts.py)
+    _synthesize_path(tmp_path / "p.mcap", [q_clear] * 6 + [q_in] * 4 + [q_clear] * 2, start.initial_base_pose)
+    checked, touching, deepest = path_contacts(tmp_path / "p.mcap")
+    assert (checked, touching) == (12, 4)
+    assert deepest.startswith("base_link/wam_link3 ") and float(deepest.split()[1]) > 50.0, deepest
+    _synthesize_path(tmp_path / "clear.mcap", [q_clear] * 5, start.initial_base_pose)
+    assert path_contacts(tmp_path / "clear.mcap") == (5, 0, "")
+
+
+def test_closing_measures_the_halving_time_of_the_last_stretch():
+    from mmpc.tools.bench_goals import closing
+
+    t = np.arange(0.0, 180.0, 0.1)
+    assert closing(t, 0.05 * 2.0 ** (-t / 25.0)) == pytest.approx(25.0, rel=1e-6)   # a slow exponential approach
+    flat = np.r_[0.05 * 2.0 ** (-t[t < 100] / 10.0), np.full(np.count_nonzero(t >= 100), 0.05 * 2.0 ** -10)]
+    assert closing(t, flat) is None                                                   # stopped closing at 100 s
+    assert closing(t, 0.01 + 1e-4 * t) is None                                        # moving away
+    assert closing(t[:100], 0.05 * 2.0 ** (-t[:100] / 25.0)) is None                  # shorter than the window
+
+
+def test_each_run_gets_one_outcome_from_its_evidence():
+    from mmpc.tools.bench_goals import FAILURE_KINDS, GoalRun, PlannerRecord, table_text
+
+    def run(gid, **kw):
+        base = dict(converged=False, violations=0, contact_samples=0, planner=PlannerRecord(solves=100, failed=0))
+        return GoalRun(gid, 3, [0.0, 0.0, 1.0], [0.0, 0.0, 0.0], f"goal_{gid}.mcap", **{**base, **kw})
+
+    runs = [run(1, converged=True), run(2, converged=True, contact_samples=3, deepest_contact="base_link/wam_link3 9.0 mm"),
+            run(3, planner=PlannerRecord(solves=100, failed=95)), run(4, events=["gave_up t=60s reason=at rest"]),
+            run(5, events=["stuck t=30s", "recovered t=35s"], halving_s=40.0),
+            run(6, events=["stuck t=30s"]), run(7), run(8, error="goal_8.mcap: no log"), run(9, halving_s=30.0)]
+    kinds = [r.kind for r in runs]
+    assert kinds == ["converged", "contact", "frozen", "gave up", "slow", "stuck", "stalled", "error", "slow"]
+    assert set(kinds) <= set(FAILURE_KINDS)
+    text = table_text(runs)
+    assert "1 of 9 goals converged" not in text and "2 of 9 goals converged" in text   # converged counts the truth
+    assert "- goal 1 " not in text and "- goal 2 (from scenario 3): **contact**" in text
+    assert "e_p halving every 40 s" in text and "By outcome: error 1, contact 1, frozen 1, gave up 1, stuck 1, slow 2" in text

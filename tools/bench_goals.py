@@ -37,10 +37,25 @@ from mmpc.errors import ConfigError
 from mmpc.model.pose import rot_zyx
 from mmpc.tools.report import ORI_TOL, POS_TOL_M
 
-__all__ = ["judge_against_goal", "path_contacts", "PlannerRecord", "planner_record", "GoalRun", "goal_sets", "judge_log",
-           "run_goals", "table_text"]
+__all__ = ["judge_against_goal", "path_contacts", "closing", "PlannerRecord", "planner_record", "GoalRun", "goal_sets",
+           "judge_log", "run_goals", "table_text", "FAILURE_KINDS"]
 
 DEFAULT_OUT = Path("runs/goals")
+CLOSING_WINDOW_S = 30.0     # the last stretch of a run over which ``closing`` measures the position error's trend
+CLOSING_MAX_HALVING_S = 300.0   # ... and a halving time above this is not closing (a plateau, noise)
+FROZEN_FRACTION = 0.9       # a run whose solves failed at least this often is "frozen" (issue 18's freeze)
+
+#: What a goal's run came to (``GoalRun.kind``), the first that applies, in this order:
+FAILURE_KINDS = {
+    "error": "the run or its log could not be judged",
+    "contact": "the plant saw a violation, or the ground truth put into the exact shapes a contact",
+    "frozen": f"at least {FROZEN_FRACTION:.0%} of the solves failed (the fallback command was sent)",
+    "gave up": "the planner said it cannot reach the goal (progress supervision: gave_up)",
+    "stuck": "the planner said it was stuck (a stuck event no recovery or convergence followed)",
+    "slow": "the time limit came while the true position error was still closing (halving time given)",
+    "stalled": "the time limit came with the true position error no longer closing",
+    "converged": "converged, no violation, no contact",
+}
 
 
 # --------------------------------------------------------------------------- judging a log
@@ -135,6 +150,20 @@ def path_contacts(mcap_path: str | Path, variant: str = "paper", every_s: float 
     return checked, touching, "" if deepest is None else str(deepest)
 
 
+def closing(t_s, e_p_m, window_s: float = CLOSING_WINDOW_S) -> float | None:
+    """The position error's halving time over the last ``window_s`` of a run, s (its log-linear
+    trend: e(t) ~ e0 2^(-t / T)); None when it does not halve within ``CLOSING_MAX_HALVING_S``
+    there (flat or growing) or the run is shorter."""
+    t, e = np.asarray(t_s, float), np.asarray(e_p_m, float)
+    if len(t) < 2 or t[-1] - t[0] < window_s:
+        return None
+    sel = (t >= t[-1] - window_s) & np.isfinite(e) & (e > 0)
+    if np.count_nonzero(sel) < 2:
+        return None
+    slope = np.polyfit(t[sel], np.log2(e[sel]), 1)[0]      # log2 e per second
+    return float(-1.0 / slope) if slope < -1.0 / CLOSING_MAX_HALVING_S else None
+
+
 # --------------------------------------------------------------------------- the runs
 @dataclass
 class GoalRun:
@@ -156,18 +185,43 @@ class GoalRun:
     violations_detail: dict | None = None
     contact_samples: int | None = None  # samples (10 Hz) of the run with a contact, exact shapes (path_contacts)
     deepest_contact: str = ""
+    halving_s: float | None = None      # the true position error's halving time over the run's last 30 s (closing)
     planner: PlannerRecord | None = None
     events: list[str] = field(default_factory=list)   # the planner's notable events (stuck, goal_rejected, ...)
     error: str | None = None
 
+    @property
+    def kind(self) -> str:
+        """What the run came to: a key of ``FAILURE_KINDS`` (the first that applies)."""
+        p = self.planner or PlannerRecord()
+        words = [e.split(" ", 1)[0] for e in self.events]
+        if self.error:
+            return "error"
+        if self.violations or self.contact_samples:
+            return "contact"
+        if self.converged:
+            return "converged"
+        if p.solves and p.failed >= FROZEN_FRACTION * p.solves:
+            return "frozen"
+        if "gave_up" in words:
+            return "gave up"
+        last_stuck = max((i for i, w in enumerate(words) if w == "stuck"), default=None)
+        if last_stuck is not None and not any(w in ("recovered", "converged") for w in words[last_stuck:]):
+            return "stuck"
+        return "slow" if self.halving_s is not None else "stalled"
+
     def why(self) -> str:
-        """One line on a goal that did not converge."""
+        """One line on a goal whose run is not a clean convergence (``kind``)."""
         if self.error:
             return self.error
         p = self.planner or PlannerRecord()
-        parts = [f"ended by {self.stop or 'n/a'}", f"e_p {_mm(self.final_position_error_m)} mm",
+        parts = [f"**{self.kind}**", f"ended by {self.stop or 'n/a'}", f"e_p {_mm(self.final_position_error_m)} mm",
                  f"E^theta {_num(self.final_orientation_error, '.1e')}",
                  f"{p.failed}/{p.solves} solves failed"]
+        if self.halving_s is not None and not self.converged:
+            parts.append(f"e_p halving every {self.halving_s:.0f} s over the last {CLOSING_WINDOW_S:.0f} s")
+        if self.contact_samples or self.violations:
+            parts.append(f"violations {self.violations}, contact samples {self.contact_samples} ({self.deepest_contact})")
         if p.failed:
             parts.append(f"last failure: {p.last_failure!r}")
         parts.append(f"last status: {p.last_status!r}")
@@ -189,7 +243,7 @@ def goal_sets(goal, variant: str) -> list[str]:
     return sets
 
 
-_NOTABLE = ("stuck", "unreachable", "goal_rejected", "gave_up", "converged", "recovery")
+_NOTABLE = ("stuck", "unreachable", "goal_rejected", "gave_up", "converged", "recovery", "recovered")
 
 
 def judge_log(g, mcap: Path, variant: str, *, stop: str = "", exit_code: int | None = None,
@@ -205,7 +259,9 @@ def judge_log(g, mcap: Path, variant: str, *, stop: str = "", exit_code: int | N
         gr.error = error or f"{mcap}: no log"
         return gr
     try:
-        s = judge_against_goal(report.load_run(mcap), g.p_world_m, rot_zyx(*g.zyx_rad), pos_tol_m, ori_tol)
+        run = report.load_run(mcap)
+        s = judge_against_goal(run, g.p_world_m, rot_zyx(*g.zyx_rad), pos_tol_m, ori_tol)
+        gr.halving_s = closing(run.t_s, np.linalg.norm(run.p_world_ee - np.asarray(g.p_world_m, float), axis=1))
         gr.converged, gr.settling_time_s = s.converged, s.settling_time_s
         gr.final_position_error_m, gr.final_orientation_error = s.final_position_error_m, s.final_orientation_error
         gr.violations, gr.violations_detail = s.constraint_violations, _nonzero(s.violations_detail)
@@ -279,7 +335,8 @@ def _write_tables(out: Path, results: list[GoalRun], goal_set) -> None:
     (out / "goals.md").write_text(table_text(results, goal_set))
     (out / "goals.json").write_text(json.dumps({"goal_file": str(goal_set.path), "variant": goal_set.variant,
                                                 "converged": sum(r.converged for r in results),
-                                                "runs": [asdict(r) for r in results]}, indent=2) + "\n")
+                                                "outcomes": dict(Counter(r.kind for r in results)),
+                                                "runs": [{**asdict(r), "kind": r.kind} for r in results]}, indent=2) + "\n")
 
 
 def _nonzero(detail: dict | None) -> dict | None:
@@ -300,7 +357,7 @@ def _mm(x) -> str:
 def table_text(results: list[GoalRun], goal_set=None) -> str:
     """One row a goal, the rate, and one line per goal that did not converge."""
     head = ["goal", "start", "p_world_m", "zyx_rad", "converged", "settling s", "final e_p mm", "final E^theta",
-            "violations", "contacts", "failed solves", "run ended"]
+            "violations", "contacts", "failed solves", "run ended", "outcome"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         p = r.planner
@@ -311,7 +368,7 @@ def table_text(results: list[GoalRun], goal_set=None) -> str:
             "n/a" if r.violations is None else str(r.violations),
             "n/a" if r.contact_samples is None else (f"{r.contact_samples} ({r.deepest_contact})" if r.contact_samples
                                                      else "0"),
-            "n/a" if p is None else f"{p.failed}/{p.solves}", r.stop]) + " |")
+            "n/a" if p is None else f"{p.failed}/{p.solves}", r.stop, r.kind]) + " |")
     n, ok = len(results), sum(r.converged for r in results)
     clean = sum(r.converged and r.violations == 0 and r.contact_samples == 0 for r in results)
     touched = sum(bool(r.contact_samples) for r in results)
@@ -321,8 +378,11 @@ def table_text(results: list[GoalRun], goal_set=None) -> str:
               f"and E^theta {ORI_TOL:g} of the goal at the end of the run (judged against the goal, not Table 1). "
               f"Contacts: samples of the run (10 Hz, the plant's ground truth put into the exact shapes, "
               f"mmpc.tools.bench_goals.path_contacts) with two bodies overlapping; {touched} of {n} runs touched."]
+    kinds = Counter(r.kind for r in results)
+    lines.append("By outcome: " + ", ".join(f"{k} {kinds[k]}" for k in FAILURE_KINDS if kinds[k]) + " ("
+                 + "; ".join(f"{k}: {FAILURE_KINDS[k]}" for k in FAILURE_KINDS if kinds[k] and k != "converged") + ").")
     for r in results:
-        if not r.converged:
+        if r.kind != "converged":
             lines.append(f"- goal {r.goal_id} (from scenario {r.start_scenario}): {r.why()}")
     return "\n".join(lines) + "\n"
 
