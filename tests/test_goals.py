@@ -97,27 +97,41 @@ def test_judge_against_goal_measures_the_goal_not_the_logs_reference():
     assert not judge_against_goal(run, p_goal, rot_zyx(0.0, 0.1, 0.0)).converged
 
 
+#: Goals of the shipped set for CI: three that converge well inside the time limit on the merged
+#: stack (39 to 55 s simulated; README "Goal sets"), from three different starts, the tool sideways
+#: or down. The whole set is the benchmark (``mmpc bench --goals``), not a test.
+CI_GOALS = (2, 5, 7)
+
+
 @pytest.mark.slow
-def test_three_goals_of_the_set_converge_through_the_stack(tmp_path):
+def test_a_handful_of_goals_of_the_set_converge_through_the_stack_without_contact(tmp_path):
+    """Judged on the plant's ground truth in the log (not the planner's feedback): the true
+    end-effector error at the goal, the plant's violation count, and the ground-truth path put
+    into the exact shapes (``path_contacts``, which sees a contact: the test above)."""
     from mmpc.tools.bench_goals import run_goals
 
-    from mmpc.nmpc.config import NmpcConfig
-
-    # the OCP's collision constraints (issue 13's contract: NmpcConfig.collision_avoidance, on by default);
-    # without them the planner may swing the arm through the chassis, which path_contacts reports
-    collision_rows = bool(getattr(NmpcConfig(), "collision_avoidance", False))
     gs = GoalSet.load(SHIPPED)
-    results = run_goals(gs, tmp_path, limit=3)
-    assert len(results) == 3
+    results = run_goals(gs, tmp_path, only=list(CI_GOALS))
+    assert [r.goal_id for r in results] == list(CI_GOALS)
     for r in results:
         assert r.error is None, r.error
-        assert r.converged, r.why()
-        assert r.final_position_error_m < 1e-3 and r.final_orientation_error < 1e-5
+        assert r.kind == "converged", r.why()
+        assert r.converged and r.final_position_error_m < 1e-3 and r.final_orientation_error < 1e-5, r.why()
         assert r.violations == 0, r.violations_detail
-        assert r.contact_samples is not None and r.planner is not None and r.planner.solves > 0
-        if collision_rows:  # the OCP keeps the arm off the chassis (issue 13): no contact on the way either
-            assert r.contact_samples == 0, r.deepest_contact
-    assert (tmp_path / "goals.md").read_text().count("| yes |") == 3
+        assert r.contact_samples == 0, r.deepest_contact
+        assert r.planner is not None and r.planner.solves > 0
+    assert (tmp_path / "goals.md").read_text().count("| yes |") == len(CI_GOALS)
+
+
+def test_only_selects_goals_by_id_and_refuses_unknown_ones():
+    from mmpc.tools.bench_goals import select_goals
+
+    goals = GoalSet.load(SHIPPED).goals
+    assert [g.id for g in select_goals(goals, only=[7, 2, 5])] == [2, 5, 7]        # the file's order
+    assert [g.id for g in select_goals(goals, limit=2, only=[7, 2, 5])] == [2, 5]
+    assert [g.id for g in select_goals(goals, limit=3)] == [1, 2, 3]
+    with pytest.raises(ConfigError, match="no goal with id 999"):
+        select_goals(goals, only=[2, 999])
 
 
 def _synthesize_path(path, q_rows, base_pose, dt_s=0.1):

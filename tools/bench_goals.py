@@ -2,6 +2,7 @@
 
     mmpc bench --goals launch_configs/goals/random_1.yaml                  # every goal, lockstep
     mmpc bench --goals launch_configs/goals/random_1.yaml --limit 10 --out runs/goals
+    mmpc bench --goals launch_configs/goals/random_1.yaml --only 4,6 --set nodes.planner.params.nmpc.S_p=50
 
 Each goal runs its start scenario's shipped launch file (``launch_configs/scenario_<start>.yaml``:
 router, logger, planner, estimator, plant) with the planner's first goal overridden
@@ -38,7 +39,7 @@ from mmpc.model.pose import rot_zyx
 from mmpc.tools.report import ORI_TOL, POS_TOL_M
 
 __all__ = ["judge_against_goal", "path_contacts", "closing", "PlannerRecord", "planner_record", "GoalRun", "goal_sets",
-           "judge_log", "run_goals", "table_text", "FAILURE_KINDS"]
+           "judge_log", "run_goals", "select_goals", "table_text", "FAILURE_KINDS"]
 
 DEFAULT_OUT = Path("runs/goals")
 CLOSING_WINDOW_S = 30.0     # the last stretch of a run over which ``closing`` measures the position error's trend
@@ -278,7 +279,18 @@ def judge_log(g, mcap: Path, variant: str, *, stop: str = "", exit_code: int | N
     return gr
 
 
-def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None = None,
+def select_goals(goals: list, limit: int | None = None, only: list[int] | None = None) -> list:
+    """The goals ``only`` names (by id, in the file's order), then the first ``limit`` of them."""
+    if only:
+        known = {g.id for g in goals}
+        missing = [i for i in only if i not in known]
+        if missing:
+            raise ConfigError(f"--only {','.join(map(str, only))}: no goal with id {', '.join(map(str, missing))} in the set")
+        goals = [g for g in goals if g.id in set(only)]
+    return goals[:limit] if limit else goals
+
+
+def run_goals(goal_set, out: Path, *, limit: int | None = None, only: list[int] | None = None, seed: int | None = None,
               time_limit_s: float = 180.0, extra_sets: list[str] = (), pos_tol_m: float = POS_TOL_M,
               ori_tol: float = ORI_TOL, progress=None, from_logs: bool = False) -> list[GoalRun]:
     """Run the goals one after the other (``--jobs 1``: one stack at a time on a shared machine);
@@ -288,7 +300,7 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, seed: int | None
     from mmpc.runtime.processes import free_port
     from mmpc.tools.scenarios import RunRequest, _overrides, check_shared_settings, run_one, scenario_file
 
-    goals = goal_set.goals[:limit] if limit else goal_set.goals
+    goals = select_goals(goal_set.goals, limit, only)
     out.mkdir(parents=True, exist_ok=True)
     planned = []
     for g in goals:  # every run is validated before the first starts
@@ -391,6 +403,7 @@ def table_text(results: list[GoalRun], goal_set=None) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path, metavar="FILE.yaml", help="a goal set (python -m mmpc.tools.goals)")
     parser.add_argument("--limit", type=int, metavar="N", help="the first N goals only")
+    parser.add_argument("--only", metavar="ID,ID", help="these goals only (their ids in the file)")
     parser.add_argument("--jobs", type=int, default=1, help="runs at a time (only 1: the stacks share 2 cores)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"logs and tables (default {DEFAULT_OUT})")
     parser.add_argument("--seed", type=int, help="the runs' seed (default the launch files')")
@@ -409,7 +422,13 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--limit {args.limit}: expected >= 1")
     goal_set = GoalSet.load(args.file)
     t0 = time.monotonic()
-    results = run_goals(goal_set, args.out, limit=args.limit, seed=args.seed, time_limit_s=args.time_limit_s,
+    only = None
+    if args.only:
+        try:
+            only = [int(v) for v in args.only.split(",") if v.strip()]
+        except ValueError:
+            raise ConfigError(f"--only {args.only}: expected goal ids separated by commas") from None
+    results = run_goals(goal_set, args.out, limit=args.limit, only=only, seed=args.seed, time_limit_s=args.time_limit_s,
                         extra_sets=args.set, progress=sys.stderr if args.json else sys.stdout, from_logs=args.from_logs)
     if args.json:
         print((args.out / "goals.json").read_text(), end="")
