@@ -220,7 +220,11 @@ class GoalRun:
                  f"E^theta {_num(self.final_orientation_error, '.1e')}",
                  f"{p.failed}/{p.solves} solves failed"]
         if self.halving_s is not None and not self.converged:
-            parts.append(f"e_p halving every {self.halving_s:.0f} s over the last {CLOSING_WINDOW_S:.0f} s")
+            more = ""
+            if self.final_position_error_m and self.final_position_error_m > POS_TOL_M:
+                more = (f" (at that rate within {POS_TOL_M * 1e3:g} mm about "
+                        f"{self.halving_s * math.log2(self.final_position_error_m / POS_TOL_M):.0f} s later)")
+            parts.append(f"e_p halving every {self.halving_s:.0f} s over the last {CLOSING_WINDOW_S:.0f} s{more}")
         if self.contact_samples or self.violations:
             parts.append(f"violations {self.violations}, contact samples {self.contact_samples} ({self.deepest_contact})")
         if p.failed:
