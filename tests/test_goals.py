@@ -201,3 +201,18 @@ def test_each_run_gets_one_outcome_from_its_evidence():
     assert "e_p halving every 40 s over the last 30 s," in text                 # no final error: no estimate
     assert "e_p halving every 30 s over the last 30 s (at that rate within 1 mm about 60 s later)" in text   # 4 mm: 2 halvings
     assert "By outcome: error 1, contact 1, frozen 1, gave up 1, stuck 1, slow 2, stalled 1" in text
+
+
+def test_recheck_keeps_the_ocps_margin_and_can_say_no():
+    """The study again on stored goals, at the OCP's margin (the shipped sets' filter) and at one no
+    pose can keep (0.3 m off the chassis with the tool low and beside it)."""
+    from mmpc.tools.goals import ocp_margin_m, recheck, shipped_nmpc_config
+
+    assert ocp_margin_m() == shipped_nmpc_config().collision_self_margin_m > 0
+    gs = GoalSet.load(SHIPPED)
+    low = next(g for g in gs.goals if g.p_world_m[2] < 0.5)              # a goal near the floor
+    one = GoalSet(gs.variant, [low], gs.info, gs.path)
+    ((g, found, _),) = recheck(one, seeds=5)
+    assert g.id == low.id and found
+    ((_, found, seeds),) = recheck(one, margin_m=0.3, seeds=2)
+    assert not found and seeds == 2

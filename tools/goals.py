@@ -2,6 +2,7 @@
 
     python -m mmpc.tools.goals --seed 1 --count 60               # launch_configs/goals/random_1.yaml
     python -m mmpc.tools.goals --seed 1 --count 60 --variant pedestal
+    python -m mmpc.tools.goals --recheck launch_configs/goals/random_1.yaml   # the study again on a set's goals
 
 A goal is drawn as follows (``sample_goal``), with one seeded generator for the whole set:
 
@@ -15,7 +16,8 @@ A goal is drawn as follows (``sample_goal``), with one seeded generator for the 
   preferred tool direction, so the set also tests the tool pointing up, sideways and down.
 
 It is kept only when the reachability study (``mmpc.tools.reachability``: the IK on the
-OCP's covering spheres, verified with the exact shapes, det(J J^T) >= the OCP's threshold)
+OCP's covering spheres kept the OCP's own margin off the body and the floor, ``ocp_margin_m``,
+verified with the exact shapes, det(J J^T) >= the OCP's threshold)
 finds a contact-free pose reaching it, with up to ``seeds_per_goal`` random starts (15; it stops
 at the first verified hit: a goal of Table 1 that is reachable is found by 70 to 100 % of the
 starts, so a reachable goal is rarely missed, and a missed one only makes the set conservative). The study's verdict and pose are stored with each goal. A second set,
@@ -52,8 +54,8 @@ from mmpc.model.pose import rot_from_quat, zyx_from_rot
 from mmpc.model.variants import VARIANTS, check_variant
 from mmpc.paths import LAUNCH_DIR
 
-__all__ = ["GOALS_DIR", "MAX_XY_FROM_START_M", "Goal", "GoalSet", "goal_box_m", "random_rotation", "sample_goal",
-           "generate", "goal_file"]
+__all__ = ["GOALS_DIR", "MAX_XY_FROM_START_M", "Goal", "GoalSet", "goal_box_m", "ocp_margin_m", "shipped_nmpc_config",
+           "random_rotation", "sample_goal", "generate", "recheck", "goal_file"]
 
 GOALS_DIR = LAUNCH_DIR / "goals"
 MAX_XY_FROM_START_M = 3.0
@@ -149,18 +151,29 @@ def goal_file(seed: int, variant: str = "paper", kinematic: bool = False) -> Pat
 
 
 # --------------------------------------------------------------------------- drawing
-def goal_box_m() -> tuple[np.ndarray, np.ndarray]:
-    """The box the OCP imposes on its stages, from the shipped launch files' planner settings
-    (launch_configs/common.yaml through scenario_1.yaml): ``NmpcConfig.ee_box_backed_off_m``."""
+def shipped_nmpc_config():
+    """The planner's ``NmpcConfig`` of the shipped launch files (launch_configs/common.yaml through
+    scenario_1.yaml): the OCP the goals are run against."""
     from mmpc import config
     from mmpc.nmpc.config import NmpcConfig
     from mmpc.runtime.launch_file import load_launch_file
 
     plan = load_launch_file(LAUNCH_DIR / "scenario_1.yaml")
     planner = next(n for n in plan.nodes if n.kind == "planner")
-    nmpc = config.from_dict(NmpcConfig, planner.params.get("nmpc") or {}, source=str(plan.path),
+    return config.from_dict(NmpcConfig, planner.params.get("nmpc") or {}, source=str(plan.path),
                             prefix="nodes.planner.params.nmpc.")
-    return nmpc.ee_box_backed_off_m
+
+
+def goal_box_m() -> tuple[np.ndarray, np.ndarray]:
+    """The box the OCP imposes on its stages: ``NmpcConfig.ee_box_backed_off_m`` of the shipped files."""
+    return shipped_nmpc_config().ee_box_backed_off_m
+
+
+def ocp_margin_m() -> float:
+    """The clearance the OCP's collision rows keep beyond the covering spheres from the robot's own
+    body and the floor (``collision_self_margin_m`` of the shipped files): the study's margin, so
+    that a kept goal has a pose inside the OCP's own constraint set, not only off the exact shapes."""
+    return float(shipped_nmpc_config().collision_self_margin_m)
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -201,16 +214,18 @@ def _reach_record(r) -> dict:
 
 
 def generate(variant: str = "paper", count: int = 60, seed: int = 1, seeds_per_goal: int = DEFAULT_SEEDS_PER_GOAL,
-             max_candidates: int = 1000, kinematic_seeds: int = DEFAULT_KINEMATIC_SEEDS,
+             max_candidates: int = 1000, kinematic_seeds: int = DEFAULT_KINEMATIC_SEEDS, margin_m: float | None = None,
              progress=None) -> tuple[GoalSet, GoalSet]:
-    """(the contact-free set of ``count`` goals, the set reachable without contact constraints)."""
+    """(the contact-free set of ``count`` goals, the set reachable without contact constraints);
+    ``margin_m``: the study's clearance beyond the spheres (default the OCP's, ``ocp_margin_m``)."""
     from mmpc.model.scenarios import load_scenarios
     from mmpc.tools.reachability import ReachabilityStudy
 
     rng = np.random.default_rng(seed)
     starts = load_scenarios(variant=variant)
     box = goal_box_m()
-    free = ReachabilityStudy(variant, collision=True)
+    margin_m = ocp_margin_m() if margin_m is None else float(margin_m)
+    free = ReachabilityStudy(variant, collision=True, margin_m=margin_m)
     kin = ReachabilityStudy(variant, collision=False)
     kept, kinematic = [], []
     n = 0
@@ -239,13 +254,36 @@ def generate(variant: str = "paper", count: int = 60, seed: int = 1, seeds_per_g
             "box_m": {"lower": [float(v) for v in box[0]], "upper": [float(v) for v in box[1]]},
             "max_xy_from_start_m": MAX_XY_FROM_START_M,
             "study": {"seeds_per_goal": seeds_per_goal, "kinematic_seeds": kinematic_seeds, "stop_after_hits": 1, "inflation_m": free.inflation_m,
-                      "singularity_threshold": free.threshold}}
+                      "margin_m": margin_m, "singularity_threshold": free.threshold}}
     return (GoalSet(variant, kept, {**info, "kept": "contact-free reachable", "count": len(kept)}),
             GoalSet(variant, kinematic, {**info, "kept": "reachable without contact constraints", "count": len(kinematic)}))
 
 
+def recheck(goal_set: GoalSet, margin_m: float | None = None, seeds: int = DEFAULT_SEEDS_PER_GOAL,
+            rng_seed: int = 7, progress=None) -> list[tuple[Goal, bool, int]]:
+    """The contact-free study again on every goal of a set (its variant; margin default the OCP's):
+    [(goal, found, seeds tried)], seeds drawn afresh (``rng_seed``), stopping at the first hit."""
+    from mmpc.tools.reachability import ReachabilityStudy
+
+    margin_m = ocp_margin_m() if margin_m is None else float(margin_m)
+    study = ReachabilityStudy(goal_set.variant, collision=True, margin_m=margin_m)
+    out = []
+    try:
+        for g in goal_set.goals:
+            r = study.study(g.p_world_m, g.zyx_rad, seeds=seeds, rng_seed=rng_seed * 100_000 + g.id,
+                            stop_after_hits=1, miss_seeds=0)
+            out.append((g, r.found, r.seeds))
+            if progress:
+                progress.write(f"goal {g.id}: {'contact-free reachable' if r.found else 'NOT found'} at margin "
+                               f"{margin_m * 1e3:g} mm ({r.seeds} seeds)\n")
+                progress.flush()
+    finally:
+        study.close()
+    return out
+
+
 _HEADER = """Random end-effector goals from the Table 1 starts, kept when {kept} ({count} of {n} candidates).
-Generated by `python -m mmpc.tools.goals --seed {seed} --count {want}{variant_opt}`: do not edit by hand.
+Generated by `python -m mmpc.tools.goals --seed {seed} --count {want}{variant_opt}{margin_opt}`: do not edit by hand.
 Drawn: start uniform over Table 1's scenarios; position uniform in the OCP's backed-off box, within
 {max_xy} m of the start's end effector in the plane; orientation uniform on SO(3). zyx_rad: R = Rz(a) Ry(b) Rx(c).
 reach: the reachability study's pose (mmpc.tools.reachability; base pose [x, y, yaw], q, exact-shape clearance).
@@ -259,18 +297,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds-per-goal", type=int, default=DEFAULT_SEEDS_PER_GOAL,
                         help=f"IK starts a candidate at most (default {DEFAULT_SEEDS_PER_GOAL})")
     parser.add_argument("--out", type=Path, help="the contact-free set's file (default launch_configs/goals/random_<seed>.yaml)")
+    parser.add_argument("--margin-m", type=float, help="the study's clearance beyond the spheres, m (default the OCP's "
+                        "collision_self_margin_m)")
+    parser.add_argument("--recheck", type=Path, metavar="FILE.yaml", help="write nothing: run the study again on this set's goals")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.count < 1 or args.seeds_per_goal < 1:
         raise ConfigError("--count and --seeds-per-goal: expected >= 1")
-    free, kin = generate(args.variant, args.count, args.seed, args.seeds_per_goal, progress=sys.stderr)
+    if args.margin_m is not None and not (math.isfinite(args.margin_m) and args.margin_m >= 0):
+        raise ConfigError(f"--margin-m {args.margin_m}: expected a number >= 0")
+    if args.recheck:
+        gs = GoalSet.load(args.recheck)
+        res = recheck(gs, args.margin_m, args.seeds_per_goal, progress=sys.stderr)
+        missed = [g.id for g, found, _ in res if not found]
+        print(f"{args.recheck}: {len(res) - len(missed)} of {len(res)} goals contact-free reachable at margin "
+              f"{(ocp_margin_m() if args.margin_m is None else args.margin_m) * 1e3:g} mm"
+              + (f"; not found: {', '.join(map(str, missed))}" if missed else ""))
+        return 0 if not missed else 1
+    free, kin = generate(args.variant, args.count, args.seed, args.seeds_per_goal, margin_m=args.margin_m,
+                         progress=sys.stderr)
     out = args.out or goal_file(args.seed, args.variant)
     out_kin = out.with_name(out.stem + "_kinematic.yaml")
     vopt = "" if args.variant == "paper" else f" --variant {args.variant}"
     for gs, path in ((free, out), (kin, out_kin)):
         gs.write(path, _HEADER.format(kept=gs.info["kept"], count=len(gs.goals), n=gs.info["candidates"],
                                       seed=args.seed, want=args.count, variant_opt=vopt,
+                                      margin_opt="" if args.margin_m is None else f" --margin-m {args.margin_m:g}",
                                       max_xy=MAX_XY_FROM_START_M, path=path.relative_to(Path.cwd()) if path.is_absolute()
                                       and path.is_relative_to(Path.cwd()) else path))
         print(f"{path}: {len(gs.goals)} goals ({gs.info['kept']}) of {gs.info['candidates']} candidates")
