@@ -12,7 +12,7 @@ box_m:
   lower: [-2.987, -2.987, 0.42000000000000004]
   upper: [2.987, 2.987, 1.423]
 max_xy_from_start_m: 3.0
-study: {seeds_per_goal: 15, kinematic_seeds: 10, stop_after_hits: 1, inflation_m: 0.015, singularity_threshold: 2.0e-06}
+study: {seeds_per_goal: 15, kinematic_seeds: 10, stop_after_hits: 1, inflation_m: 0.015, margin_m: 0.01, singularity_threshold: 2.0e-06}
 kept: reachable without contact constraints
 count: 56
 goals:
@@ -26,12 +26,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 8.22e-15
+    position_error_m: 1.24e-14
     orientation_error: 0.0
-    base_pose: [-0.547114, -0.431355, -2.979667]
-    q: [-0.223664, 0.468911, -1.519427, -0.121567, -1.734879, -1.303696, 0.645851]
-    manipulability: 0.0008932
-    min_clearance_m: 0.0452
+    base_pose: [-0.543342, -0.596835, -3.306701]
+    q: [-0.062886, 0.339187, -0.142317, 0.422684, -2.869922, -1.005716, 0.342997]
+    manipulability: 0.0002077
+    min_clearance_m: 0.0451
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 2
@@ -44,12 +44,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.52e-14
+    position_error_m: 2.89e-14
     orientation_error: 0.0
-    base_pose: [-1.256731, -0.440896, 3.272934]
-    q: [0.005048, 0.958019, 0.026095, 1.225025, -0.194053, -0.118081, 0.349536]
-    manipulability: 0.006906
-    min_clearance_m: 0.016
+    base_pose: [-1.270804, -0.450756, 3.264833]
+    q: [0.005963, 0.929454, 0.020688, 1.303784, -0.200896, -0.169278, 0.35442]
+    manipulability: 0.007603
+    min_clearance_m: 0.0188
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 3
@@ -62,13 +62,13 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.37e-12
-    orientation_error: -8.88e-16
-    base_pose: [1.281355, 2.253847, -2.281013]
-    q: [-0.070388, 0.61436, 0.201091, 0.944806, 0.400633, -1.260975, 2.46027]
-    manipulability: 0.007158
-    min_clearance_m: 0.045
-    closest_pair: wam_base/wam_link2
+    position_error_m: 2.26e-14
+    orientation_error: 0.0
+    base_pose: [1.398712, 2.201633, -2.438159]
+    q: [-0.048088, 0.770978, 0.278476, 0.587419, 0.327039, -1.012599, 2.480644]
+    manipulability: 0.001843
+    min_clearance_m: 0.0343
+    closest_pair: base_link/wam_link3
     at_limits: []
 - id: 4
   start_scenario: 4
@@ -80,12 +80,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.5e-08
-    orientation_error: 9.28e-14
-    base_pose: [1.32011, 1.187213, -2.896892]
-    q: [-0.538173, 0.11265, -0.250278, 0.728899, -3.064924, -1.184389, 2.195295]
-    manipulability: 0.0007712
-    min_clearance_m: 0.0453
+    position_error_m: 1.82e-14
+    orientation_error: -4.44e-16
+    base_pose: [1.310819, 1.345553, -2.365433]
+    q: [-0.116201, 0.215434, -1.403566, 0.7405, -2.793718, -1.22363, 2.188277]
+    manipulability: 0.0005174
+    min_clearance_m: 0.045
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 5
@@ -98,12 +98,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.1e-12
-    orientation_error: 0.0
-    base_pose: [2.469237, -2.920131, -5.004401]
-    q: [-0.062738, 0.748302, 0.016401, 1.056835, 0.110801, -1.155041, -0.117721]
-    manipulability: 0.01006
-    min_clearance_m: 0.0363
+    position_error_m: 1.29e-13
+    orientation_error: -8.88e-16
+    base_pose: [3.026265, -2.889371, -5.010854]
+    q: [-2.392526, -0.914174, 0.045021, -0.590014, 0.557487, 1.176072, 2.078268]
+    manipulability: 0.01072
+    min_clearance_m: 0.0203
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 6
@@ -116,11 +116,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.73e-14
+    position_error_m: 1.91e-14
     orientation_error: 0.0
-    base_pose: [1.574776, -2.412912, -0.459164]
-    q: [-0.028402, 0.049694, 0.01683, 0.795502, -3.064844, -1.464188, 1.127087]
-    manipulability: 0.0009918
+    base_pose: [1.573112, -2.414565, -0.451887]
+    q: [-0.022235, 0.051317, 0.006448, 0.793266, -3.066791, -1.464593, 1.129773]
+    manipulability: 0.0009873
     min_clearance_m: 0.0451
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -134,12 +134,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.24e-11
-    orientation_error: -4.44e-16
-    base_pose: [1.544827, -0.565562, -2.893177]
-    q: [-0.036359, 0.750923, -1.533004, -0.053783, -2.629459, -0.760491, -0.582093]
-    manipulability: 0.0006781
-    min_clearance_m: 0.0361
+    position_error_m: 2.99e-12
+    orientation_error: -8.88e-16
+    base_pose: [1.565946, -0.811525, -3.200883]
+    q: [-0.052232, 0.752977, -0.995774, 0.00603, -2.680633, -0.553192, -0.892939]
+    manipulability: 0.000261
+    min_clearance_m: 0.0359
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 8
@@ -149,15 +149,15 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 1
+    seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.71e-14
-    orientation_error: 4.44e-16
-    base_pose: [0.433365, -1.087884, 0.281117]
-    q: [0.001086, 1.06808, -0.083592, 0.129926, -2.585191, -0.712438, -1.635108]
-    manipulability: 0.0001509
-    min_clearance_m: 0.0051
+    position_error_m: 3.11e-12
+    orientation_error: 0.0
+    base_pose: [0.527648, -1.01295, 0.560286]
+    q: [2.40483, -0.725673, -2.373777, 1.200256, -0.036805, 0.10325, 1.505927]
+    manipulability: 0.005513
+    min_clearance_m: 0.0385
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 9
@@ -170,11 +170,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 8.74e-13
+    position_error_m: 2.99e-12
     orientation_error: 0.0
-    base_pose: [0.149908, 3.403671, 5.023214]
-    q: [0.152247, 0.305297, 0.119577, 0.931236, -3.140692, 0.285675, -0.948333]
-    manipulability: 0.0005599
+    base_pose: [0.149715, 3.403201, 5.025733]
+    q: [0.151389, 0.304282, 0.116486, 0.932926, -3.142167, 0.286417, -0.945345]
+    manipulability: 0.0005623
     min_clearance_m: 0.0453
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -188,12 +188,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.17e-14
+    position_error_m: 3.29e-11
     orientation_error: 0.0
-    base_pose: [0.282052, 0.3011, -0.324527]
-    q: [0.004949, 1.078205, -0.013822, 1.505843, -2.93044, 0.997839, -1.069754]
-    manipulability: 0.01792
-    min_clearance_m: 0.0039
+    base_pose: [0.346081, 0.275946, -0.320984]
+    q: [0.005203, 1.00671, -0.011082, 1.784471, -2.946799, 1.201618, -1.027889]
+    manipulability: 0.01972
+    min_clearance_m: 0.0111
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 11
@@ -225,11 +225,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 9.96e-13
+    position_error_m: 5.34e-14
     orientation_error: -8.88e-16
-    base_pose: [-0.526623, -1.157416, -0.949176]
-    q: [1.924677, -0.32501, 0.375011, -0.230956, -0.423682, -1.255957, 0.732239]
-    manipulability: 0.0009404
+    base_pose: [-0.182722, -1.391388, 3.404383]
+    q: [0.126766, 0.133394, 0.029111, 0.73081, -2.541074, -1.050602, 0.168186]
+    manipulability: 0.0007917
     min_clearance_m: 0.0452
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -243,12 +243,12 @@ goals:
     seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.7e-14
-    orientation_error: 4.44e-16
-    base_pose: [2.011274, -0.214285, -3.423474]
-    q: [0.112051, 0.939802, -0.443294, 1.034345, -4.326252, -0.906644, -0.419475]
-    manipulability: 0.01071
-    min_clearance_m: 0.0178
+    position_error_m: 3.56e-12
+    orientation_error: -8.88e-16
+    base_pose: [2.033215, -0.033837, -3.212315]
+    q: [0.110696, 0.897128, -0.422053, 1.140502, -4.322732, -1.086931, -0.335434]
+    manipulability: 0.01465
+    min_clearance_m: 0.022
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 14
@@ -261,11 +261,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.07e-14
+    position_error_m: 1.02e-14
     orientation_error: 4.44e-16
-    base_pose: [1.58835, -1.577059, 1.700512]
-    q: [0.138903, 0.450443, -0.308747, 0.975385, -4.125776, -0.901731, -2.709339]
-    manipulability: 0.0045
+    base_pose: [1.590234, -1.575773, 1.703847]
+    q: [0.141197, 0.448086, -0.313122, 0.980528, -4.126894, -0.901769, -2.706015]
+    manipulability: 0.004526
     min_clearance_m: 0.0451
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -279,12 +279,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 9.34e-15
+    position_error_m: 5.33e-15
     orientation_error: 0.0
-    base_pose: [2.226554, 0.139324, 1.87751]
-    q: [1.92395, -0.11405, -1.830095, 1.13694, -1.834151, -0.562655, 2.684548]
-    manipulability: 0.0002175
-    min_clearance_m: 0.0453
+    base_pose: [2.403446, 0.160631, 2.458392]
+    q: [0.268943, 0.272177, -1.229688, 0.975403, -1.369521, -0.818841, 2.766965]
+    manipulability: 0.0009326
+    min_clearance_m: 0.0452
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 16
@@ -297,11 +297,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.74e-12
+    position_error_m: 5.46e-12
     orientation_error: 0.0
-    base_pose: [-1.286705, 2.081429, 0.683427]
-    q: [2.07312, -0.59583, 2.448827, 1.103659, -2.935155, 0.834105, -0.809086]
-    manipulability: 0.005137
+    base_pose: [-1.266747, 2.114152, 0.623237]
+    q: [2.074047, -0.590442, 2.457866, 1.111672, -2.990066, 0.849911, -0.738719]
+    manipulability: 0.005315
     min_clearance_m: 0.045
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -315,11 +315,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 6.9e-13
-    orientation_error: -4.44e-16
-    base_pose: [1.922845, 0.74662, -1.982244]
-    q: [0.008008, 0.283012, -0.054776, 1.219036, -3.470036, -1.501588, -2.820041]
-    manipulability: 0.007541
+    position_error_m: 4.97e-15
+    orientation_error: 0.0
+    base_pose: [1.923433, 0.746626, -1.983273]
+    q: [0.007645, 0.283535, -0.053864, 1.21815, -3.470185, -1.501743, -2.820647]
+    manipulability: 0.007539
     min_clearance_m: 0.0453
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -333,12 +333,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.8e-12
+    position_error_m: 5.83e-14
     orientation_error: 0.0
-    base_pose: [-1.889383, 3.57392, -2.048758]
-    q: [-2.490738, -1.052433, 2.654267, 1.398168, -1.767581, 0.935684, 1.713688]
-    manipulability: 0.01472
-    min_clearance_m: 0.0067
+    base_pose: [-1.232872, 3.027158, -3.114356]
+    q: [-2.494746, -0.989583, 2.687104, 1.586222, -0.045383, -0.992555, -0.469289]
+    manipulability: 0.01704
+    min_clearance_m: 0.0129
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 19
@@ -348,15 +348,15 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 1
+    seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 6.43e-14
-    orientation_error: 0.0
-    base_pose: [-1.400884, -2.954139, 0.344318]
-    q: [-1.652071, -1.08392, 2.728182, 1.584648, -1.051325, -0.754272, -0.850344]
-    manipulability: 0.01152
-    min_clearance_m: 0.0033
+    position_error_m: 4.41e-06
+    orientation_error: 1.07e-10
+    base_pose: [-1.207183, -1.589676, -0.517516]
+    q: [1.925046, -1.00905, 2.757725, 1.881019, -3.688066, -0.84726, -2.274127]
+    manipulability: 0.0175
+    min_clearance_m: 0.0109
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 20
@@ -369,11 +369,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.23e-12
-    orientation_error: 4.44e-16
-    base_pose: [2.763039, 2.106439, -4.461458]
-    q: [-0.103566, 0.2752, -0.087587, 0.842793, -1.673216, 0.96953, -0.108454]
-    manipulability: 0.00188
+    position_error_m: 8.67e-15
+    orientation_error: 0.0
+    base_pose: [2.761156, 2.106424, -4.465508]
+    q: [-0.101752, 0.274553, -0.088815, 0.843964, -1.672067, 0.966639, -0.107387]
+    manipulability: 0.001876
     min_clearance_m: 0.0453
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -387,12 +387,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.16e-12
+    position_error_m: 4.16e-12
     orientation_error: 0.0
-    base_pose: [-2.78674, 1.459602, -1.170255]
-    q: [0.004779, 0.901609, -0.029451, 1.17205, -3.024621, 0.011766, -0.806049]
-    manipulability: 0.006271
-    min_clearance_m: 0.0216
+    base_pose: [-2.992262, 1.287657, -1.22681]
+    q: [-2.46076, -0.90241, 2.557105, 1.323155, -2.977545, 0.013751, -0.365425]
+    manipulability: 0.008423
+    min_clearance_m: 0.0215
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 22
@@ -402,15 +402,15 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 2
+    seeds: 3
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.05e-11
+    position_error_m: 2.59e-13
     orientation_error: 0.0
-    base_pose: [1.638705, 0.195916, 2.574058]
-    q: [0.001305, 1.091092, 0.006113, 1.659321, -0.434066, -1.067272, -0.837914]
-    manipulability: 0.01924
-    min_clearance_m: 0.0026
+    base_pose: [0.458496, 0.158548, -5.490873]
+    q: [-0.071353, 1.015033, 0.030915, 2.093378, 0.912084, 1.42879, 2.188933]
+    manipulability: 0.01585
+    min_clearance_m: 0.0103
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 23
@@ -423,12 +423,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 6.32e-12
-    orientation_error: -4.44e-16
-    base_pose: [-0.307951, -3.638238, -4.175155]
-    q: [0.026789, 1.060341, -0.127307, 1.397621, -4.083403, -1.155986, -1.539867]
-    manipulability: 0.02327
-    min_clearance_m: 0.0058
+    position_error_m: 7.88e-12
+    orientation_error: 0.0
+    base_pose: [-0.200977, -3.505098, -3.989441]
+    q: [0.02, 0.995209, -0.079024, 1.610137, -4.028737, -1.194906, -1.327941]
+    manipulability: 0.0234
+    min_clearance_m: 0.0124
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 24
@@ -441,12 +441,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.53e-12
+    position_error_m: 5.65e-14
     orientation_error: 0.0
-    base_pose: [1.46674, -1.704308, 0.184767]
-    q: [-1.933323, -1.064168, -2.64292, 1.400307, 0.992877, 1.201885, -0.939321]
-    manipulability: 0.02297
-    min_clearance_m: 0.0055
+    base_pose: [2.346032, -0.741429, -3.22149]
+    q: [-2.497034, -0.990732, 2.69409, 1.615072, -0.005967, -0.742715, 1.726431]
+    manipulability: 0.01443
+    min_clearance_m: 0.0127
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 25
@@ -459,12 +459,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.24e-14
+    position_error_m: 1.98e-14
     orientation_error: 0.0
-    base_pose: [-0.724123, -2.33684, -0.63307]
-    q: [1.260297, -0.21068, -0.508449, 0.719096, -0.170869, 0.780665, 1.429793]
-    manipulability: 0.0003067
-    min_clearance_m: 0.045
+    base_pose: [-0.67679, -2.443392, -0.227348]
+    q: [0.526232, -0.284401, -0.085047, 0.779254, -0.305876, 0.839185, 1.568998]
+    manipulability: 0.0006792
+    min_clearance_m: 0.0453
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 26
@@ -477,12 +477,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.89e-14
+    position_error_m: 4.4e-12
     orientation_error: 0.0
-    base_pose: [0.358147, 1.988059, -3.697451]
-    q: [1.839718, -0.95941, -0.200469, -0.547158, -3.709079, -1.034209, -2.38246]
-    manipulability: 0.008761
-    min_clearance_m: 0.0158
+    base_pose: [0.370592, 1.997071, -3.690824]
+    q: [1.842102, -0.929747, -0.164713, -0.615851, -3.718591, -1.053295, -2.429767]
+    manipulability: 0.009785
+    min_clearance_m: 0.0188
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 27
@@ -492,15 +492,15 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 1
+    seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.89e-12
+    position_error_m: 4.37e-14
     orientation_error: 0.0
-    base_pose: [0.234172, -0.731877, -1.062125]
-    q: [-0.074344, 1.053278, -2.569632, -0.626298, -0.685706, 1.174719, -1.223578]
-    manipulability: 0.01278
-    min_clearance_m: 0.0064
+    base_pose: [0.344176, -0.802201, 4.019719]
+    q: [-1.810481, -0.979098, 0.053467, -0.734735, -0.26719, 1.304041, -1.163532]
+    manipulability: 0.01561
+    min_clearance_m: 0.0139
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 28
@@ -513,12 +513,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.5e-12
+    position_error_m: 2.76e-14
     orientation_error: 4.44e-16
-    base_pose: [-3.073236, -3.461404, 1.073835]
-    q: [0.052402, 0.956708, -0.163898, 1.156413, -3.904377, -0.697195, -1.767062]
-    manipulability: 0.0124
-    min_clearance_m: 0.0161
+    base_pose: [-3.403597, -2.672017, -0.284921]
+    q: [-2.460304, -0.83755, 2.474764, 1.707806, -4.438199, 0.497296, -1.756655]
+    manipulability: 0.004421
+    min_clearance_m: 0.0279
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 29
@@ -531,12 +531,12 @@ goals:
     seeds: 3
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.19e-14
-    orientation_error: 0.0
-    base_pose: [-2.337234, 0.204792, -3.004419]
-    q: [1.916103, -1.021002, 2.745491, 1.739663, -3.960549, 0.002732, 0.592476]
-    manipulability: 0.006686
-    min_clearance_m: 0.0097
+    position_error_m: 9.04e-14
+    orientation_error: 4.44e-16
+    base_pose: [-2.334679, 0.224364, -2.99116]
+    q: [1.918568, -1.005874, 2.747583, 1.801741, -2.984208, 0.045384, -0.375482]
+    manipulability: 0.0134
+    min_clearance_m: 0.0112
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 30
@@ -546,15 +546,15 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 1
+    seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.08e-11
+    position_error_m: 1.69e-11
     orientation_error: 0.0
-    base_pose: [-0.458441, 1.730805, 0.181585]
-    q: [0.076742, 1.074094, 2.626018, -0.748047, -3.578735, 0.472741, -1.680196]
-    manipulability: 0.009283
-    min_clearance_m: 0.0044
+    base_pose: [-0.420372, 2.093183, -0.722427]
+    q: [-2.446121, -0.920216, 2.700354, 1.189238, 1.079278, -0.012384, 2.897277]
+    manipulability: 0.001498
+    min_clearance_m: 0.0197
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 31
@@ -567,12 +567,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 7.9e-12
+    position_error_m: 3.84e-12
     orientation_error: 0.0
-    base_pose: [-0.075819, -1.776964, 1.146106]
-    q: [1.798198, -1.082459, -0.006883, -0.825943, -2.923278, -0.332487, -0.191886]
-    manipulability: 0.004101
-    min_clearance_m: 0.0035
+    base_pose: [-0.059058, -1.368356, -0.508703]
+    q: [-0.002508, 0.917172, -0.004722, 1.292494, -0.39918, -0.666816, 0.328841]
+    manipulability: 0.009207
+    min_clearance_m: 0.02
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 32
@@ -585,12 +585,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 9.11e-15
-    orientation_error: 0.0
-    base_pose: [1.700434, 1.742296, -0.181262]
-    q: [-0.27903, 0.270484, 2.365571, 0.701842, -3.269214, -0.708958, 0.511626]
-    manipulability: 0.0003644
-    min_clearance_m: 0.0452
+    position_error_m: 1.18e-13
+    orientation_error: 4.44e-16
+    base_pose: [1.73286, 1.54573, 0.654961]
+    q: [-0.467668, 0.179056, 1.514956, 0.521083, -2.960326, -0.727635, 0.360189]
+    manipulability: 7.113e-05
+    min_clearance_m: 0.045
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 33
@@ -600,15 +600,15 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 1
+    seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 6.43e-13
-    orientation_error: 0.0
-    base_pose: [1.192862, -1.23363, -3.919497]
-    q: [0.013165, 0.328707, -0.192222, 0.994581, -3.867712, -1.305439, -2.768321]
-    manipulability: 0.004976
-    min_clearance_m: 0.0452
+    position_error_m: 1.94e-12
+    orientation_error: 4.44e-16
+    base_pose: [0.526891, -1.322833, 1.526196]
+    q: [2.177019, -0.406232, -2.135187, 1.025337, -0.579089, 0.95818, -0.385174]
+    manipulability: 0.003796
+    min_clearance_m: 0.045
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 34
@@ -621,12 +621,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.69e-14
-    orientation_error: 0.0
-    base_pose: [-2.59374, -0.25892, -4.8035]
-    q: [1.972291, -0.924084, 2.375742, 1.04223, -1.578714, 0.726965, -1.913276]
-    manipulability: 0.006316
-    min_clearance_m: 0.0193
+    position_error_m: 3.29e-14
+    orientation_error: 4.44e-16
+    base_pose: [-1.247282, 0.53508, -1.941651]
+    q: [2.433824, -0.897294, -2.468716, 1.063212, -1.743457, -1.197256, -2.862795]
+    manipulability: 0.01309
+    min_clearance_m: 0.0221
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 35
@@ -639,12 +639,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.81e-12
+    position_error_m: 3.05e-14
     orientation_error: 4.44e-16
-    base_pose: [-1.982015, 1.773045, -5.729384]
-    q: [-1.299349, 0.942574, -0.168364, 1.25815, -0.050313, -0.257949, -0.169579]
-    manipulability: 0.007188
-    min_clearance_m: 0.0175
+    base_pose: [-1.970554, 1.767208, -5.736221]
+    q: [-1.304071, 0.917795, -0.148006, 1.323498, -0.02826, -0.299895, -0.209431]
+    manipulability: 0.007933
+    min_clearance_m: 0.02
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 36
@@ -657,12 +657,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.22e-14
-    orientation_error: 4.44e-16
-    base_pose: [-0.670242, 0.330672, 1.406976]
-    q: [0.002236, 0.879279, 0.040666, 1.168197, -2.195541, 0.787705, 0.124158]
-    manipulability: 0.008241
-    min_clearance_m: 0.0238
+    position_error_m: 3.39e-12
+    orientation_error: 0.0
+    base_pose: [-1.414269, 1.157156, 0.056373]
+    q: [-0.001553, 0.870675, -0.018703, 1.18981, -1.088278, -0.913693, -1.277203]
+    manipulability: 0.0106
+    min_clearance_m: 0.0246
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 37
@@ -675,12 +675,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.5e-13
+    position_error_m: 2.71e-14
     orientation_error: 0.0
-    base_pose: [-2.51819, -0.722707, 0.288736]
-    q: [2.031841, -0.738569, 2.511929, 1.252013, -3.854188, 0.506644, 0.700544]
-    manipulability: 0.00445
-    min_clearance_m: 0.0373
+    base_pose: [-2.393449, -0.544931, -0.829817]
+    q: [2.41666, -0.759218, -2.406868, 1.255308, 0.14148, -0.257694, 2.167755]
+    manipulability: 0.005117
+    min_clearance_m: 0.0354
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 38
@@ -693,12 +693,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 6.28e-12
+    position_error_m: 7.22e-12
     orientation_error: 0.0
-    base_pose: [-1.815184, 0.066572, -2.558396]
-    q: [-2.495621, -1.062946, 2.670602, 1.461152, -2.33779, 0.927671, 1.154058]
-    manipulability: 0.01489
-    min_clearance_m: 0.0056
+    base_pose: [-1.479306, -0.555024, -3.06029]
+    q: [-0.011477, 0.992005, -0.003755, 1.545786, -0.329901, -1.107723, -1.662837]
+    manipulability: 0.01898
+    min_clearance_m: 0.0126
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 39
@@ -711,12 +711,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.64e-12
+    position_error_m: 5.62e-12
     orientation_error: 0.0
-    base_pose: [-1.685621, -1.415949, 1.157574]
-    q: [2.380722, -0.691295, -2.370693, 1.142239, -0.415943, -1.11745, 0.943836]
-    manipulability: 0.008927
-    min_clearance_m: 0.0417
+    base_pose: [-1.550148, -1.600967, 1.712112]
+    q: [2.262662, -0.973838, -2.264851, 0.380476, -0.628618, -0.695016, 0.835391]
+    manipulability: 0.0002267
+    min_clearance_m: 0.0145
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 40
@@ -726,14 +726,14 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 2
+    seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.03e-12
-    orientation_error: 0.0
-    base_pose: [-0.812008, 0.125462, -1.304474]
-    q: [-0.078122, 0.005823, -0.006827, 0.648224, -0.16773, 1.086621, 1.892411]
-    manipulability: 0.0002682
+    position_error_m: 1.51e-14
+    orientation_error: 4.44e-16
+    base_pose: [-0.786424, 0.12502, -1.382746]
+    q: [-0.188366, -0.004915, 0.104746, 0.662225, -0.082107, 1.077537, 1.840588]
+    manipulability: 0.0002776
     min_clearance_m: 0.045
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -747,12 +747,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.28e-14
+    position_error_m: 5.12e-14
     orientation_error: 0.0
-    base_pose: [-1.018404, -0.696853, 2.043963]
-    q: [2.45103, -0.923635, -2.507142, 1.183648, -0.694881, -1.265775, -1.216205]
-    manipulability: 0.01514
-    min_clearance_m: 0.0194
+    base_pose: [-0.527934, -0.437151, -4.512454]
+    q: [-2.44166, -0.991253, -0.095203, -0.8056, -2.934156, -1.105494, -1.641932]
+    manipulability: 0.01377
+    min_clearance_m: 0.0128
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 42
@@ -765,12 +765,12 @@ goals:
     seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.24e-15
+    position_error_m: 9.34e-15
     orientation_error: 0.0
-    base_pose: [-3.339361, -1.927059, 0.362553]
-    q: [1.811165, -0.166927, -2.148342, 1.005658, -0.326785, 1.474639, -2.439402]
-    manipulability: 0.001592
-    min_clearance_m: 0.045
+    base_pose: [-3.3395, -1.927412, 0.362021]
+    q: [1.814702, -0.16647, -2.151582, 1.005663, -0.326099, 1.474514, -2.439235]
+    manipulability: 0.001597
+    min_clearance_m: 0.0451
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 43
@@ -783,12 +783,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.12e-14
+    position_error_m: 2.32e-14
     orientation_error: 0.0
-    base_pose: [-0.683191, 1.959573, -2.514653]
-    q: [-2.398499, -0.886323, 2.456693, 0.640197, 0.407892, -0.744785, 1.061526]
-    manipulability: 0.001643
-    min_clearance_m: 0.0232
+    base_pose: [-0.7572, 1.911795, -2.3351]
+    q: [-2.387587, -0.674263, 2.441595, 1.18603, 0.284855, -1.049683, 1.098575]
+    manipulability: 0.008847
+    min_clearance_m: 0.0433
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 44
@@ -801,12 +801,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.85e-12
-    orientation_error: -8.88e-16
-    base_pose: [-1.025713, 2.60347, 5.77639]
-    q: [0.052667, 1.042401, 0.148646, 1.324173, -2.740421, 0.707019, 2.554554]
-    manipulability: 0.01103
-    min_clearance_m: 0.0076
+    position_error_m: 6.45e-12
+    orientation_error: 0.0
+    base_pose: [-0.993432, 2.585915, 5.782809]
+    q: [0.058077, 0.986198, 0.119287, 1.495083, -2.784781, 0.80797, 2.644337]
+    manipulability: 0.01409
+    min_clearance_m: 0.0133
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 45
@@ -819,11 +819,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.02e-13
+    position_error_m: 4.68e-15
     orientation_error: 0.0
-    base_pose: [-2.665056, 1.614774, 1.368263]
-    q: [-0.045917, 0.301877, 1.972403, 0.660923, -3.640064, 1.237442, 2.460725]
-    manipulability: 0.0003794
+    base_pose: [-2.672361, 1.608834, 1.353403]
+    q: [-0.04304, 0.304215, 1.959852, 0.651226, -3.628517, 1.232411, 2.48192]
+    manipulability: 0.0003709
     min_clearance_m: 0.0453
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -837,12 +837,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.04e-13
+    position_error_m: 1.55e-15
     orientation_error: 0.0
-    base_pose: [-1.689765, -2.039021, -2.134849]
-    q: [-1.922113, -0.26854, -0.202062, -0.193972, -1.408979, -0.945099, -2.601579]
-    manipulability: 0.0004057
-    min_clearance_m: 0.0452
+    base_pose: [-1.244018, -2.331943, -3.168961]
+    q: [-0.68425, 0.335988, 2.199166, 0.803657, -4.103361, -0.419494, -2.794057]
+    manipulability: 0.0003487
+    min_clearance_m: 0.0451
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 47
@@ -855,12 +855,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.69e-12
-    orientation_error: 0.0
-    base_pose: [-1.890152, 1.398511, -0.706926]
-    q: [-0.023473, 0.795764, 0.070057, 1.090106, -0.031388, 0.295181, 1.52459]
-    manipulability: 0.006576
-    min_clearance_m: 0.0319
+    position_error_m: 2.72e-12
+    orientation_error: 4.44e-16
+    base_pose: [-1.889129, 1.392759, -0.702175]
+    q: [-0.022153, 0.785186, 0.064169, 1.115375, -0.03052, 0.280209, 1.529113]
+    manipulability: 0.006683
+    min_clearance_m: 0.0329
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 48
@@ -870,15 +870,15 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 1
+    seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.12e-11
+    position_error_m: 3.09e-13
     orientation_error: 0.0
-    base_pose: [1.064208, -0.184038, 1.740933]
-    q: [-1.78338, -1.102087, -0.003421, -0.88515, -0.418974, 0.3095, -1.15419]
-    manipulability: 0.004281
-    min_clearance_m: 0.0015
+    base_pose: [1.079636, 0.025355, 2.095046]
+    q: [-1.653012, -0.959205, 2.66951, 1.406949, -3.103916, 0.589885, -1.185174]
+    manipulability: 0.01067
+    min_clearance_m: 0.016
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 49
@@ -891,11 +891,11 @@ goals:
     seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.02e-14
+    position_error_m: 1.42e-14
     orientation_error: 0.0
-    base_pose: [1.347365, 0.407666, -0.79986]
-    q: [-1.842436, 0.44162, 1.790442, 0.919807, -0.434316, 0.961091, -0.665327]
-    manipulability: 0.002378
+    base_pose: [1.038469, 0.463616, -1.077013]
+    q: [-0.132208, 0.356058, 0.389581, 0.582918, -0.3452, 0.944889, -0.413893]
+    manipulability: 0.0007775
     min_clearance_m: 0.0451
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -909,11 +909,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.63e-12
+    position_error_m: 5.03e-11
     orientation_error: 0.0
-    base_pose: [0.166695, -1.469826, -1.805195]
-    q: [0.012577, 0.083691, -0.111928, 0.869706, -4.127798, -1.383194, -2.911247]
-    manipulability: 0.001533
+    base_pose: [0.166978, -1.469555, -1.806768]
+    q: [0.014419, 0.084416, -0.112369, 0.868688, -4.127553, -1.383304, -2.911538]
+    manipulability: 0.001531
     min_clearance_m: 0.0453
     closest_pair: wam_base/wam_link2
     at_limits: []
@@ -924,15 +924,15 @@ goals:
   contact_free: true
   kinematic: true
   reach:
-    seeds: 1
+    seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 7.51e-12
+    position_error_m: 3.85e-12
     orientation_error: 0.0
-    base_pose: [2.24717, 3.337014, 3.939972]
-    q: [0.082563, 1.084125, 2.678495, -0.805789, -1.894254, 0.938775, 1.391439]
-    manipulability: 0.01502
-    min_clearance_m: 0.0034
+    base_pose: [1.918162, 3.561017, 4.326644]
+    q: [-0.026417, 0.915831, 0.16915, 1.224404, 0.321186, 0.211203, 2.145248]
+    manipulability: 0.008643
+    min_clearance_m: 0.0202
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 52
@@ -945,12 +945,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 6.75e-12
+    position_error_m: 3.43e-12
     orientation_error: 0.0
-    base_pose: [0.319673, -1.323085, -4.403546]
-    q: [1.824787, -0.906276, 0.201682, -0.351626, 0.07898, 0.658959, 1.372981]
-    manipulability: 0.002403
-    min_clearance_m: 0.0211
+    base_pose: [0.660576, -1.501047, -3.910782]
+    q: [1.84866, -0.827416, 0.142853, -0.530882, 0.419246, 0.950197, 0.78123]
+    manipulability: 0.006303
+    min_clearance_m: 0.0288
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 53
@@ -963,12 +963,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 8.89e-15
+    position_error_m: 2.42e-14
     orientation_error: 0.0
-    base_pose: [-2.571966, -0.055145, -0.27636]
-    q: [1.66562, -0.114732, -0.054637, 0.99244, -0.034062, 0.828236, 1.37751]
-    manipulability: 0.000928
-    min_clearance_m: 0.0453
+    base_pose: [-2.241818, -0.331647, 1.861663]
+    q: [0.163226, 0.129746, -0.131629, 0.68795, -0.681096, 1.042631, 1.853885]
+    manipulability: 0.0006018
+    min_clearance_m: 0.0452
     closest_pair: wam_base/wam_link2
     at_limits: []
 - id: 54
@@ -981,12 +981,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.38e-14
+    position_error_m: 3.51e-14
     orientation_error: 0.0
-    base_pose: [1.168151, -2.756343, 6.026576]
-    q: [1.368612, 0.96128, 0.28862, 1.281354, -3.292434, 0.189359, -0.468414]
-    manipulability: 0.007676
-    min_clearance_m: 0.0158
+    base_pose: [0.764106, -2.163618, 5.233784]
+    q: [1.269761, 0.946097, 0.090408, 1.286767, -1.771629, -0.941639, -2.426143]
+    manipulability: 0.01493
+    min_clearance_m: 0.0173
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 55
@@ -999,12 +999,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.67e-12
-    orientation_error: -8.88e-16
-    base_pose: [1.453219, 0.401535, -2.82943]
-    q: [-0.007328, 0.750571, 0.003884, 1.04871, -1.931683, 0.989094, 2.161155]
-    manipulability: 0.008566
-    min_clearance_m: 0.0361
+    position_error_m: 2.23e-14
+    orientation_error: 0.0
+    base_pose: [0.804786, -0.676813, 1.764837]
+    q: [0.00175, 0.720929, -0.00485, 1.11788, -1.106247, -0.877472, 1.263879]
+    manipulability: 0.007713
+    min_clearance_m: 0.0389
     closest_pair: base_link/wam_link3
     at_limits: []
 - id: 56
@@ -1017,11 +1017,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.87e-12
-    orientation_error: 0.0
-    base_pose: [1.766941, 3.814391, -1.262191]
-    q: [2.378261, -0.691175, -2.371936, 1.147831, -0.37901, 0.318772, -0.396837]
-    manipulability: 0.005508
-    min_clearance_m: 0.0417
+    position_error_m: 2.58e-14
+    orientation_error: -8.88e-16
+    base_pose: [1.362985, 3.780196, -1.078688]
+    q: [0.074693, 0.899938, 2.44212, -0.485965, -2.567149, 0.692255, -0.330777]
+    manipulability: 0.005926
+    min_clearance_m: 0.0218
     closest_pair: base_link/wam_link3
     at_limits: []
