@@ -36,6 +36,7 @@ import numpy as np
 
 from mmpc.errors import ConfigError
 from mmpc.model.pose import rot_zyx
+from mmpc.planner.progress import HELD_STATUS  # light: not the NMPC
 from mmpc.tools.report import ORI_TOL, POS_TOL_M
 
 __all__ = ["judge_against_goal", "path_contacts", "closing", "PlannerRecord", "planner_record", "GoalRun", "goal_sets",
@@ -79,6 +80,7 @@ class PlannerRecord:
 
     solves: int = 0
     failed: int = 0                                    # commands from a fallback (shifted tail or zero)
+    held: int = 0                                      # periods held at rest after giving up (no solve)
     zero_commands: int = 0
     last_status: str = ""                              # the last solve's status_text
     last_failure: str = ""                             # the last failed solve's status_text
@@ -96,8 +98,11 @@ def planner_record(mcap_path: str | Path) -> PlannerRecord:
     with open(mcap_path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _, _, _, msg in reader.iter_decoded_messages(topics=[topics.topic("solver_stats").ros_name]):
-            rec.solves += 1
             rec.last_status = msg.status_text
+            if msg.status == HELD_STATUS:          # gave up: held at rest without a solve (not a failed solve)
+                rec.held += 1
+                continue
+            rec.solves += 1
             if msg.fallback != 0:
                 rec.failed += 1
                 rec.zero_commands += msg.fallback == 2

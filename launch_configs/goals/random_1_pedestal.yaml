@@ -12,7 +12,7 @@ box_m:
   lower: [-2.987, -2.987, 0.42000000000000004]
   upper: [2.987, 2.987, 1.423]
 max_xy_from_start_m: 3.0
-study: {seeds_per_goal: 15, kinematic_seeds: 10, stop_after_hits: 1, inflation_m: 0.015, singularity_threshold: 2.0e-06}
+study: {seeds_per_goal: 15, kinematic_seeds: 10, stop_after_hits: 1, inflation_m: 0.015, margin_m: 0.01, singularity_threshold: 2.0e-06}
 kept: contact-free reachable
 count: 55
 goals:
@@ -26,11 +26,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.76e-12
+    position_error_m: 2.2e-12
     orientation_error: 0.0
-    base_pose: [-0.319843, -0.626149, -3.31235]
-    q: [-0.032284, 0.556377, -0.042176, 0.920813, -2.778955, -0.293413, 0.140094]
-    manipulability: 0.002159
+    base_pose: [-0.873495, -1.085844, 0.652206]
+    q: [-2.029689, -0.607588, -2.331653, 0.96969, -2.493486, -0.67145, -0.607207]
+    manipulability: 0.004644
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -44,11 +44,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 6.65e-14
-    orientation_error: 0.0
-    base_pose: [-1.554384, -1.289162, 2.247116]
-    q: [-0.003526, 1.321848, 0.012625, 1.049154, -1.625509, -0.883128, 1.106239]
-    manipulability: 0.0117
+    position_error_m: 3.77e-12
+    orientation_error: -4.44e-16
+    base_pose: [-1.222462, -0.494287, 3.211439]
+    q: [0.006098, 1.302675, 0.020283, 1.112403, -0.247289, -0.354818, 0.357325]
+    manipulability: 0.006456
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -62,11 +62,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.1e-12
+    position_error_m: 2.27e-14
     orientation_error: 0.0
-    base_pose: [1.498752, 2.219598, -2.492856]
-    q: [-0.08239, 0.997297, 0.338141, 0.830844, 0.158262, -1.414697, 2.69578]
-    manipulability: 0.009419
+    base_pose: [1.497886, 2.220641, -2.491177]
+    q: [-0.080826, 0.996635, 0.331662, 0.83117, 0.16324, -1.415028, 2.697479]
+    manipulability: 0.009429
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -80,11 +80,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.13e-14
+    position_error_m: 1.11e-14
     orientation_error: 0.0
-    base_pose: [1.332049, 0.67834, -4.043194]
-    q: [-0.046214, 0.506592, -0.10396, 0.94667, -2.35497, -0.785865, 1.393685]
-    manipulability: 0.004415
+    base_pose: [1.334614, 0.679367, -4.04097]
+    q: [-0.045832, 0.508058, -0.101094, 0.943541, -2.361656, -0.783616, 1.400492]
+    manipulability: 0.004389
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -98,11 +98,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.93e-14
+    position_error_m: 6.64e-12
     orientation_error: 0.0
-    base_pose: [1.993246, -2.687524, 0.658503]
-    q: [0.046356, 1.135187, -0.215646, 0.871445, -3.243932, 1.404731, -2.583436]
-    manipulability: 0.01152
+    base_pose: [3.228824, -2.980176, -4.187763]
+    q: [-0.016223, 1.424285, -0.264666, 0.04792, -2.271903, 1.159986, 2.039922]
+    manipulability: 0.001097
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -116,11 +116,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 9.1e-15
-    orientation_error: -8.88e-16
-    base_pose: [1.391839, -2.107969, -0.713647]
-    q: [0.014476, 0.494517, -0.07893, 0.955953, -2.738207, -0.930573, 0.706474]
-    manipulability: 0.005609
+    position_error_m: 1.46e-12
+    orientation_error: 0.0
+    base_pose: [1.350226, -2.158038, -0.620811]
+    q: [0.024931, 0.496545, -0.113548, 0.953268, -2.784819, -0.908004, 0.795731]
+    manipulability: 0.005496
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -134,11 +134,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.02e-12
+    position_error_m: 1.78e-12
     orientation_error: 0.0
-    base_pose: [1.635579, -0.972925, -3.399894]
-    q: [-0.005821, 0.677687, -0.079527, 1.098392, -2.965843, 0.520275, -1.394314]
-    manipulability: 0.004011
+    base_pose: [1.635742, -0.97433, -3.4019]
+    q: [-0.005672, 0.679, -0.078869, 1.0954, -2.967981, 0.518503, -1.392521]
+    manipulability: 0.00398
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -152,11 +152,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 9.72e-13
-    orientation_error: -8.88e-16
-    base_pose: [0.073605, -1.233177, -1.257241]
-    q: [-0.074829, 0.246927, 0.106109, 0.82616, 0.059163, 1.041671, 1.983085]
-    manipulability: 0.00196
+    position_error_m: 5.74e-13
+    orientation_error: 8.88e-16
+    base_pose: [0.073305, -1.232933, -1.257104]
+    q: [-0.074118, 0.247752, 0.105662, 0.82472, 0.058768, 1.042248, 1.983538]
+    manipulability: 0.001956
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -170,11 +170,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.36e-14
+    position_error_m: 2.45e-14
     orientation_error: 0.0
-    base_pose: [0.981966, -1.762784, 1.229694]
-    q: [0.014139, 1.399784, -1.00749, 0.02513, -3.118111, -0.759243, -0.157591]
-    manipulability: 0.0007912
+    base_pose: [0.714263, -1.608808, 0.898044]
+    q: [-0.019786, 1.385042, -1.974359, -0.127824, -1.937691, -0.571175, -0.357482]
+    manipulability: 0.001326
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -188,11 +188,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.52e-12
+    position_error_m: 5.48e-12
     orientation_error: 0.0
-    base_pose: [0.252713, 3.65035, 4.867094]
-    q: [0.108804, 0.65013, -0.061481, 1.050965, -3.48683, 0.816752, -0.430187]
-    manipulability: 0.005614
+    base_pose: [0.454813, 3.470029, 4.443276]
+    q: [-0.398265, 0.416839, 1.076059, 1.79025, -3.557573, 1.018722, -0.881301]
+    manipulability: 0.005145
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -206,11 +206,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.86e-12
-    orientation_error: 0.0
-    base_pose: [0.219641, 0.277166, -0.275338]
-    q: [0.010103, 1.528639, -0.036903, 1.025113, -2.854665, 0.9699, -1.092405]
-    manipulability: 0.01052
+    position_error_m: 4.19e-14
+    orientation_error: -8.88e-16
+    base_pose: [0.238649, 0.297392, 0.090707]
+    q: [2.489815, -1.577977, -2.621491, 1.022923, -3.192148, 0.98105, -1.464314]
+    manipulability: 0.01046
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -224,12 +224,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.09e-11
-    orientation_error: 4.44e-16
-    base_pose: [0.676901, 0.331965, -0.483098]
-    q: [-2.51322, -1.799793, 1.811407, 0.762835, -1.573092, 1.524779, 1.213203]
-    manipulability: 0.009229
-    min_clearance_m: 0.0214
+    position_error_m: 5.66e-14
+    orientation_error: -8.88e-16
+    base_pose: [1.007138, 0.78565, -2.047999]
+    q: [-1.764536, -1.823305, 0.54067, -0.084978, -0.537723, 1.519661, 1.195492]
+    manipulability: 0.003575
+    min_clearance_m: 0.019
     closest_pair: wam_link1/wam_link3
     at_limits: []
 - id: 13
@@ -242,11 +242,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.22e-14
-    orientation_error: 0.0
-    base_pose: [0.130178, -1.445821, 3.255081]
-    q: [0.022799, 0.522491, 0.036771, 0.937521, -1.99581, -0.843408, -0.582278]
-    manipulability: 0.004405
+    position_error_m: 1.64e-12
+    orientation_error: -4.44e-16
+    base_pose: [0.130099, -1.442923, 3.259502]
+    q: [0.022672, 0.523406, 0.035525, 0.935607, -1.997522, -0.840835, -0.579356]
+    manipulability: 0.004377
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -260,11 +260,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.25e-12
-    orientation_error: 0.0
-    base_pose: [1.094869, -0.846472, 1.493499]
-    q: [-0.003681, 1.18447, 0.027365, 1.122286, -0.251041, -0.534133, 1.056939]
-    manipulability: 0.007111
+    position_error_m: 2.21e-12
+    orientation_error: -8.88e-16
+    base_pose: [0.55496, -0.679314, 0.918996]
+    q: [0.045285, 1.485723, 2.411103, -0.337805, -0.967315, 0.881193, -0.721332]
+    manipulability: 0.00598
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -278,11 +278,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.21e-12
-    orientation_error: 0.0
-    base_pose: [1.71038, -1.721916, 1.833637]
-    q: [0.159061, 0.838331, -0.515903, 0.971345, -4.148722, -0.78663, -2.308077]
-    manipulability: 0.007588
+    position_error_m: 1.67e-14
+    orientation_error: 8.88e-16
+    base_pose: [1.705991, -1.723304, 1.828199]
+    q: [0.157677, 0.838582, -0.512148, 0.969407, -4.150816, -0.783602, -2.309481]
+    manipulability: 0.007522
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -296,11 +296,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.36e-14
+    position_error_m: 1.42e-14
     orientation_error: 0.0
-    base_pose: [2.233329, -0.177276, 1.695707]
-    q: [0.003559, 0.58093, 0.005558, 1.031413, -1.178285, -0.845809, 2.04551]
-    manipulability: 0.005122
+    base_pose: [2.281272, -0.201412, 1.722767]
+    q: [0.004464, 0.668771, 0.098516, 0.840895, -1.301657, -0.718042, 2.135806]
+    manipulability: 0.002827
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -314,11 +314,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.46e-06
-    orientation_error: 2.82e-12
-    base_pose: [-1.438507, 2.202453, 0.677701]
-    q: [1.90624, -1.170771, 2.313828, 0.472967, -2.475937, 0.747849, -0.923917]
-    manipulability: 0.0007966
+    position_error_m: 2.38e-14
+    orientation_error: 0.0
+    base_pose: [-1.391816, 2.318904, 0.36834]
+    q: [2.080977, -1.234052, 1.990007, 0.360583, -2.308438, 0.656778, -0.706525]
+    manipulability: 0.0001968
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -332,11 +332,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.38e-14
+    position_error_m: 1.84e-12
     orientation_error: 0.0
-    base_pose: [1.738108, 1.004111, -1.654667]
-    q: [0.024557, 0.718119, -0.090973, 1.134443, -3.465049, -1.286068, -2.401585]
-    manipulability: 0.01473
+    base_pose: [1.742084, 1.004357, -1.659606]
+    q: [0.024161, 0.719535, -0.089642, 1.131083, -3.46574, -1.286388, -2.405939]
+    manipulability: 0.01468
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -350,10 +350,10 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.23e-13
-    orientation_error: -4.44e-16
-    base_pose: [-1.10462, 2.905997, -3.347195]
-    q: [-2.472951, -1.47935, 2.59053, 1.043949, -0.042451, -0.982914, -0.297594]
+    position_error_m: 4.06e-14
+    orientation_error: 0.0
+    base_pose: [-1.104963, 2.907987, -3.342939]
+    q: [-2.476147, -1.478681, 2.59347, 1.04437, -0.041587, -0.982092, -0.301044]
     manipulability: 0.01116
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
@@ -368,11 +368,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.68e-12
-    orientation_error: 0.0
-    base_pose: [-1.609312, -2.980644, 0.062824]
-    q: [-1.673673, -1.576952, 2.634827, 0.976431, -1.152591, -0.888799, -0.702665]
-    manipulability: 0.008786
+    position_error_m: 3.88e-14
+    orientation_error: -4.44e-16
+    base_pose: [-1.606897, -2.981207, 0.064231]
+    q: [-1.672668, -1.576222, 2.637768, 0.977376, -1.152286, -0.885333, -0.703435]
+    manipulability: 0.008747
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -386,11 +386,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.11e-12
+    position_error_m: 4.66e-12
     orientation_error: 0.0
-    base_pose: [2.687235, 1.88358, -4.642718]
-    q: [-0.049327, 0.623835, -0.074502, 0.988577, -1.975984, 1.000673, 0.501381]
-    manipulability: 0.006407
+    base_pose: [2.685045, 1.88323, -4.646327]
+    q: [-0.049026, 0.624686, -0.072812, 0.986651, -1.976912, 0.998597, 0.50123]
+    manipulability: 0.006369
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -404,11 +404,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.91e-12
+    position_error_m: 3.87e-12
     orientation_error: 0.0
-    base_pose: [-3.011785, 1.350997, -1.312874]
-    q: [-2.436114, -1.29285, 2.53611, 1.117329, -2.947778, 0.16283, -0.215993]
-    manipulability: 0.00695
+    base_pose: [-3.354408, 0.708914, -0.497853]
+    q: [-2.43748, -1.297614, 2.559567, 1.08205, -0.842942, 0.655843, -1.885714]
+    manipulability: 0.01234
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -422,12 +422,12 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.44e-14
-    orientation_error: 0.0
-    base_pose: [1.749867, 0.634264, -4.340822]
-    q: [-1.786333, -1.759498, 0.158104, -0.497913, 0.541801, 0.66403, 1.586139]
-    manipulability: 0.004472
-    min_clearance_m: 0.0255
+    position_error_m: 6.16e-12
+    orientation_error: -4.44e-16
+    base_pose: [1.749253, 0.628473, -4.350278]
+    q: [-1.782922, -1.758676, 0.151559, -0.500314, 0.534964, 0.660695, 1.597354]
+    manipulability: 0.004448
+    min_clearance_m: 0.0256
     closest_pair: wam_link1/wam_link3
     at_limits: []
 - id: 24
@@ -440,11 +440,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.24e-14
-    orientation_error: 4.44e-16
-    base_pose: [-0.251275, -3.647705, -4.11988]
-    q: [0.040312, 1.480964, -0.212648, 1.046313, -3.949392, -1.112298, -1.504561]
-    manipulability: 0.01846
+    position_error_m: 3.26e-14
+    orientation_error: 0.0
+    base_pose: [-0.255743, -3.650748, -4.126378]
+    q: [0.039896, 1.481129, -0.210077, 1.044966, -3.95569, -1.110909, -1.505635]
+    manipulability: 0.01838
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -458,11 +458,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 9.37e-12
-    orientation_error: 0.0
-    base_pose: [1.620255, -1.7664, 0.363371]
-    q: [-1.907328, -1.522286, -2.508439, 0.971735, 0.834318, 1.048061, -0.899221]
-    manipulability: 0.01538
+    position_error_m: 3.51e-14
+    orientation_error: 4.44e-16
+    base_pose: [1.706463, -1.762188, 0.467584]
+    q: [-1.903774, -1.535257, -2.490567, 0.931465, 0.875418, 0.977245, -0.880682]
+    manipulability: 0.01327
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -476,11 +476,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.13e-14
+    position_error_m: 4.34e-08
     orientation_error: 0.0
-    base_pose: [-1.135394, -2.767719, 0.112782]
-    q: [-2.180562, -0.531236, 1.859277, 1.076093, 0.050155, 0.044209, 1.919564]
-    manipulability: 0.002187
+    base_pose: [-1.148306, -2.323298, 0.190803]
+    q: [2.033921, -0.425349, -2.13771, 1.126726, -0.472804, -0.055058, 1.556051]
+    manipulability: 0.001186
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -494,11 +494,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.44e-14
+    position_error_m: 1.2e-14
     orientation_error: 0.0
-    base_pose: [3.238107, 0.353598, -3.228293]
-    q: [1.95902, -0.781256, -1.080956, 0.597849, 0.979869, -1.391969, 2.506773]
-    manipulability: 0.002163
+    base_pose: [3.240453, 0.354713, -3.232092]
+    q: [1.966866, -0.779643, -1.088587, 0.598003, 0.983078, -1.391712, 2.511134]
+    manipulability: 0.00216
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -512,11 +512,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.87e-14
+    position_error_m: 7.25e-14
     orientation_error: 0.0
-    base_pose: [1.012623, 2.095524, -2.926465]
-    q: [1.698819, -1.155835, -2.560939, 1.000067, -3.437048, 1.23142, -0.729537]
-    manipulability: 0.01304
+    base_pose: [-0.169628, 2.206306, -0.540712]
+    q: [-1.935983, -1.207866, -2.452655, 0.894674, -1.290613, -1.341546, -2.69683]
+    manipulability: 0.01242
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -530,11 +530,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.73e-14
+    position_error_m: 3.35e-14
     orientation_error: 0.0
-    base_pose: [0.044153, -0.733996, -0.851597]
-    q: [0.004465, 1.525951, -0.454706, 0.063484, -2.910897, 1.172562, -1.154896]
-    manipulability: 0.0009398
+    base_pose: [0.239918, -0.60105, -1.102647]
+    q: [0.025064, 1.525129, -0.673366, 0.075948, -2.787831, 1.241381, -0.897663]
+    manipulability: 0.0008509
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -548,11 +548,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.99e-12
+    position_error_m: 4.11e-12
     orientation_error: 0.0
-    base_pose: [-2.911594, -3.548364, 0.853344]
-    q: [-2.44482, -1.352238, 2.524179, 1.069013, -3.390915, -0.579826, -1.688462]
-    manipulability: 0.01483
+    base_pose: [-2.918509, -3.546413, 0.847682]
+    q: [-2.448416, -1.351787, 2.527079, 1.068395, -3.395353, -0.575004, -1.691666]
+    manipulability: 0.01472
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -566,11 +566,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.69e-14
-    orientation_error: 4.44e-16
-    base_pose: [-3.451864, 0.942712, 0.963621]
-    q: [1.666124, -1.556384, -2.616155, 1.001751, -0.00045, 0.655254, 0.52017]
-    manipulability: 0.01451
+    position_error_m: 3.93e-14
+    orientation_error: 0.0
+    base_pose: [-3.535345, 0.794269, 0.400603]
+    q: [2.489311, -1.554698, -2.580578, 1.039006, -0.074384, 0.4895, 0.809708]
+    manipulability: 0.01339
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -584,11 +584,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.16e-13
-    orientation_error: 4.44e-16
-    base_pose: [-0.409259, 1.408777, 0.48726]
-    q: [0.007624, 1.243536, 0.006854, 1.050419, -1.578019, 0.857798, -0.540254]
-    manipulability: 0.01081
+    position_error_m: 2.8e-14
+    orientation_error: 0.0
+    base_pose: [-0.543443, 1.569122, 0.279713]
+    q: [0.006625, 1.569777, 0.075984, 0.104563, -1.126985, 0.827161, -1.419638]
+    manipulability: 0.0003588
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -602,11 +602,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.49e-12
-    orientation_error: 4.44e-16
-    base_pose: [0.141067, -1.138416, 0.295943]
-    q: [-1.237995, 1.570881, 2.452359, -0.363159, -0.651335, 0.933394, -1.901734]
-    manipulability: 0.006757
+    position_error_m: 3.4e-14
+    orientation_error: 0.0
+    base_pose: [-0.232184, -1.460349, -0.346817]
+    q: [-0.014214, 1.570094, 0.16974, 0.270565, -0.345133, -0.257397, 0.171038]
+    manipulability: 3.294e-06
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -620,11 +620,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.09e-14
+    position_error_m: 3.02e-14
     orientation_error: 0.0
-    base_pose: [2.093205, 1.129919, 1.717218]
-    q: [-0.031317, 0.427544, 0.156738, 0.961276, -2.905412, 0.156158, 0.329601]
-    manipulability: 0.0008255
+    base_pose: [2.135066, 1.594125, -1.129997]
+    q: [0.94992, -0.202162, 2.067791, 1.463397, -2.59666, 0.349522, 0.254114]
+    manipulability: 0.0006986
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -638,11 +638,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.83e-12
+    position_error_m: 1.85e-12
     orientation_error: 4.44e-16
-    base_pose: [1.333278, -1.364645, -3.919837]
-    q: [0.050286, 0.70168, -0.26708, 1.04672, -3.885114, -1.010051, -2.453846]
-    manipulability: 0.01033
+    base_pose: [1.330698, -1.367582, -3.925218]
+    q: [0.04955, 0.702474, -0.263726, 1.044364, -3.885972, -1.008464, -2.45685]
+    manipulability: 0.01029
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -656,11 +656,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.64e-12
+    position_error_m: 3.31e-14
     orientation_error: 0.0
-    base_pose: [-1.718194, 0.578488, -4.870243]
-    q: [0.195922, -1.308062, 2.308666, 0.842866, -0.379057, -1.314573, -2.912512]
-    manipulability: 0.01041
+    base_pose: [-1.353759, 0.639812, -3.364636]
+    q: [-1.841765, -1.487163, 1.149498, -0.181616, 0.701855, -0.974355, -2.657681]
+    manipulability: 0.004585
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -674,11 +674,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.24e-14
+    position_error_m: 2.66e-14
     orientation_error: 0.0
-    base_pose: [1.528276, -0.8442, -3.288103]
-    q: [-0.103589, 0.654734, -1.867735, 0.030647, -4.038037, 1.161872, 0.463991]
-    manipulability: 0.0004952
+    base_pose: [1.421295, -0.392041, -2.576413]
+    q: [0.009223, 0.319666, -0.163337, 0.813547, -3.629923, -0.718749, -1.929599]
+    manipulability: 0.00158
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -692,11 +692,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.71e-14
+    position_error_m: 6.36e-11
     orientation_error: 0.0
-    base_pose: [-2.255235, 1.346408, -6.098755]
-    q: [-0.351046, 1.281531, 0.203819, 1.183451, 1.082399, -0.935796, -1.109378]
-    manipulability: 0.01316
+    base_pose: [-2.166705, 0.852409, -5.689965]
+    q: [-0.049349, 1.323627, -0.132107, 1.027994, -1.322454, 1.10746, 1.910374]
+    manipulability: 0.01573
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -710,11 +710,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.08e-12
-    orientation_error: -8.88e-16
-    base_pose: [2.873135, 2.041478, -1.466636]
-    q: [-0.052016, 0.372038, 0.076948, 0.996994, -0.057447, 1.325747, 0.827956]
-    manipulability: 0.005823
+    position_error_m: 3.93e-12
+    orientation_error: 0.0
+    base_pose: [2.873232, 2.041994, -1.466867]
+    q: [-0.051683, 0.37327, 0.076544, 0.994706, -0.05724, 1.326786, 0.827595]
+    manipulability: 0.00581
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -728,11 +728,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.55e-14
+    position_error_m: 3.31e-14
     orientation_error: 0.0
-    base_pose: [-1.465818, 1.097554, 0.115716]
-    q: [-0.004711, 1.229506, -0.006222, 1.042205, -0.906361, -0.978274, -1.535349]
-    manipulability: 0.01129
+    base_pose: [-1.414038, 0.835247, 0.389835]
+    q: [-0.003139, 1.26533, 0.029479, 0.93402, -0.646414, -0.756072, -1.70234]
+    manipulability: 0.00617
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -746,11 +746,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.37e-14
-    orientation_error: 0.0
-    base_pose: [-2.607855, -0.682827, 0.372946]
-    q: [1.956809, -1.094384, 2.584236, 1.152879, -3.344654, 0.616652, 0.294531]
-    manipulability: 0.007827
+    position_error_m: 2.25e-14
+    orientation_error: 4.44e-16
+    base_pose: [-2.606242, -0.715247, 0.414014]
+    q: [1.947194, -1.050847, 2.605269, 1.276055, -3.29525, 0.681108, 0.217919]
+    manipulability: 0.01023
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -764,11 +764,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.48e-12
+    position_error_m: 3.43e-14
     orientation_error: 0.0
-    base_pose: [-1.397969, -0.650441, -3.170401]
-    q: [-0.015266, 1.464131, 0.003384, 1.011199, -0.465422, -1.073762, -1.572308]
-    manipulability: 0.01197
+    base_pose: [-1.70134, 0.0662, -2.29539]
+    q: [0.003042, 1.464081, -0.024232, 1.011733, -2.590545, 1.087798, 0.979907]
+    manipulability: 0.01223
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -782,11 +782,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.41e-14
+    position_error_m: 9.42e-12
     orientation_error: 0.0
-    base_pose: [-1.795887, -1.469684, 1.210678]
-    q: [2.357561, -1.080696, -2.382923, 0.998397, -0.648904, -1.308055, 0.96592]
-    manipulability: 0.01321
+    base_pose: [-1.795035, -1.471062, 1.209916]
+    q: [2.361858, -1.080028, -2.387274, 0.99749, -0.645203, -1.309122, 0.966097]
+    manipulability: 0.01319
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -800,11 +800,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.62e-14
+    position_error_m: 1.8e-14
     orientation_error: 4.44e-16
-    base_pose: [-0.565219, 0.412277, -0.787029]
-    q: [1.883087, -0.66269, -0.076269, -0.360626, -2.369855, 0.877084, 1.185019]
-    manipulability: 0.003518
+    base_pose: [-0.348453, 0.054414, 1.443776]
+    q: [-0.671191, -0.61982, -0.03586, -0.44753, -2.100421, 1.053592, 0.933586]
+    manipulability: 0.004978
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -818,11 +818,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.11e-12
+    position_error_m: 3.02e-14
     orientation_error: -8.88e-16
-    base_pose: [-0.281377, -0.003119, -2.074771]
-    q: [1.907978, -1.319114, 2.492873, 0.923296, -2.30533, 1.364269, 1.533778]
-    manipulability: 0.01353
+    base_pose: [-0.970298, -0.758234, 2.138429]
+    q: [2.434135, -1.319106, -2.439561, 0.962642, -0.884446, -1.361437, -1.312634]
+    manipulability: 0.01462
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -836,11 +836,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 5.77e-15
-    orientation_error: 0.0
-    base_pose: [1.184598, 3.134656, -0.912404]
-    q: [-0.115383, 0.661492, -2.268957, -0.39107, -0.663682, -1.435668, -0.148701]
-    manipulability: 0.005418
+    position_error_m: 3.77e-15
+    orientation_error: 4.44e-16
+    base_pose: [1.18366, 3.134613, -0.911323]
+    q: [-0.113757, 0.662578, -2.271467, -0.387824, -0.663146, -1.436721, -0.14943]
+    manipulability: 0.005384
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -854,11 +854,11 @@ goals:
     seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.47e-14
+    position_error_m: 1.11e-14
     orientation_error: 0.0
-    base_pose: [-3.598992, -2.020402, 0.569074]
-    q: [2.172629, -0.608373, -2.320865, 1.117547, -0.826318, 1.132689, -1.94902]
-    manipulability: 0.009229
+    base_pose: [-3.590479, -2.072282, 0.600281]
+    q: [2.19861, -0.601504, -2.288834, 1.146818, -0.876738, 1.163009, -1.848779]
+    manipulability: 0.009448
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -872,10 +872,10 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.96e-12
+    position_error_m: 6.14e-14
     orientation_error: 0.0
-    base_pose: [-0.368251, 1.621454, 2.453775]
-    q: [-1.944664, -1.072664, -2.475337, 1.006927, -0.613474, -1.221998, 0.889368]
+    base_pose: [-0.3693, 1.623452, 2.456964]
+    q: [-1.94389, -1.072157, -2.479176, 1.006179, -0.609649, -1.222821, 0.888767]
     manipulability: 0.0125
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
@@ -890,11 +890,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 4.65e-12
-    orientation_error: -8.88e-16
-    base_pose: [-1.020208, 2.429221, 4.895624]
-    q: [1.293579, 1.444015, 0.130226, 1.015652, -2.424749, 0.927577, 2.420097]
-    manipulability: 0.009943
+    position_error_m: 3.24e-14
+    orientation_error: 0.0
+    base_pose: [-1.058862, 2.611528, 5.778381]
+    q: [0.05053, 1.443209, 0.199001, 1.03263, -2.84163, 0.810712, 2.579974]
+    manipulability: 0.008674
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -908,11 +908,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.47e-14
-    orientation_error: 4.44e-16
-    base_pose: [-2.603966, 1.229697, 1.670742]
-    q: [-0.189411, 0.870627, 1.861144, 0.729192, -4.099368, 1.48391, 2.803991]
-    manipulability: 0.004751
+    position_error_m: 2.71e-14
+    orientation_error: 0.0
+    base_pose: [-2.493014, 1.287257, 1.186344]
+    q: [0.698555, 0.859948, 1.739333, 0.486147, -4.242805, 1.487038, 2.737569]
+    manipulability: 0.001421
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -926,11 +926,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 1.29e-14
-    orientation_error: 4.44e-16
-    base_pose: [-0.919244, -2.169282, -2.758444]
-    q: [0.079928, 0.485424, -0.404648, 0.969395, -3.92638, 0.826321, -1.891992]
-    manipulability: 0.003315
+    position_error_m: 1.47e-12
+    orientation_error: 0.0
+    base_pose: [-0.905409, -2.212144, -2.829264]
+    q: [0.082185, 0.488927, -0.390404, 0.95996, -3.952633, 0.869457, -1.847493]
+    manipulability: 0.003539
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -944,11 +944,11 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 2.64e-14
+    position_error_m: 2.72e-14
     orientation_error: 0.0
-    base_pose: [-1.975415, 1.493392, -0.720201]
-    q: [-0.009807, 1.470702, 0.415213, 0.066112, -0.351273, 0.649536, 1.473552]
-    manipulability: 0.000418
+    base_pose: [-1.966399, 1.499752, -0.738912]
+    q: [0.008623, 1.491553, 0.444447, 0.000938, -0.351208, 0.690303, 1.435846]
+    manipulability: 0.0008457
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -962,13 +962,13 @@ goals:
     seeds: 1
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.44e-12
-    orientation_error: -4.44e-16
-    base_pose: [0.805267, -0.700396, 0.990844]
-    q: [-1.782921, -1.550311, 0.030928, -0.451495, -1.405596, 0.871399, -0.425757]
-    manipulability: 0.008269
-    min_clearance_m: 0.037
-    closest_pair: base_link/wam_link1
+    position_error_m: 5.29e-12
+    orientation_error: 0.0
+    base_pose: [1.183884, -0.126553, 1.791038]
+    q: [-1.767341, -1.675925, 0.217183, -0.073017, -0.960673, 0.060593, -0.807027]
+    manipulability: 9.762e-06
+    min_clearance_m: 0.0336
+    closest_pair: wam_link1/wam_link3
     at_limits: []
 - id: 54
   start_scenario: 1
@@ -980,11 +980,11 @@ goals:
     seeds: 2
     hits: 1
     inflation_m: 0.015
-    position_error_m: 3.22e-14
+    position_error_m: 1.58e-14
     orientation_error: 0.0
-    base_pose: [1.190766, 0.426077, -1.462666]
-    q: [-1.083175, 0.102433, 1.447754, 1.923239, 0.283453, -0.084876, -0.94291]
-    manipulability: 0.0001746
+    base_pose: [0.541745, 0.219192, -0.222616]
+    q: [-0.1631, 1.022003, -0.444061, -0.205883, -0.316636, 1.269908, 0.048655]
+    manipulability: 0.004302
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
@@ -1000,9 +1000,9 @@ goals:
     inflation_m: 0.015
     position_error_m: 1.62e-14
     orientation_error: 0.0
-    base_pose: [1.726577, 0.663209, 0.281823]
-    q: [0.017592, 0.812237, -2.16115, 0.42506, -3.420136, 0.676285, -2.406321]
-    manipulability: 0.0002259
+    base_pose: [1.905683, 1.212226, -0.612158]
+    q: [0.217629, 0.592305, -1.163512, 0.672927, -3.668676, 1.296933, -2.828774]
+    manipulability: 0.002223
     min_clearance_m: 0.037
     closest_pair: base_link/wam_link1
     at_limits: []
