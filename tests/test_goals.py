@@ -216,3 +216,17 @@ def test_recheck_keeps_the_ocps_margin_and_can_say_no():
     assert g.id == low.id and found
     ((_, found, seeds),) = recheck(one, margin_m=0.3, seeds=2)
     assert not found and seeds == 2
+
+
+def test_end_constraints_name_the_limits_and_rows_a_run_ended_on():
+    from mmpc.tools.bench_goals import end_constraints
+
+    robot = cached_robot("paper")
+    q = np.asarray(load_scenarios()[4].initial_q, float)
+    assert end_constraints(q) == []                                     # a Table 1 start: nothing active
+    q_lim = q.copy()
+    q_lim[5] = robot.q_lower[5]
+    assert end_constraints(q_lim)[0] == f"q6 at its lower limit {robot.q_lower[5]:+.3f}"
+    q_in = q.copy()
+    q_in[1], q_in[3] = 1.8, 2.4                                         # the upper arm into the chassis
+    assert any(a.startswith("base_link/wam_link3#") and "on its row" in a for a in end_constraints(q_in))

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -40,7 +41,7 @@ from mmpc.planner.progress import HELD_STATUS  # light: not the NMPC
 from mmpc.tools.report import ORI_TOL, POS_TOL_M
 
 __all__ = ["judge_against_goal", "path_contacts", "closing", "PlannerRecord", "planner_record", "GoalRun", "goal_sets",
-           "judge_log", "run_goals", "select_goals", "table_text", "FAILURE_KINDS"]
+           "judge_log", "run_goals", "select_goals", "table_text", "FAILURE_KINDS", "end_constraints", "last_arm_q"]
 
 DEFAULT_OUT = Path("runs/goals")
 CLOSING_WINDOW_S = 30.0     # the last stretch of a run over which ``closing`` measures the position error's trend
@@ -170,6 +171,56 @@ def closing(t_s, e_p_m, window_s: float = CLOSING_WINDOW_S) -> float | None:
     return float(-1.0 / slope) if slope < -1.0 / CLOSING_MAX_HALVING_S else None
 
 
+@functools.lru_cache(maxsize=2)
+def _ocp_rows(variant: str):
+    """(NmpcConfig, CollisionRows) of the shipped OCP for a variant (built once: a few seconds)."""
+    from mmpc.model.collision import collision_model
+    from mmpc.model.symbolic import symbolic_kinematics
+    from mmpc.nmpc.collision_rows import CollisionRows
+    from mmpc.tools.goals import shipped_nmpc_config
+
+    cfg = shipped_nmpc_config()
+    return cfg, CollisionRows(collision_model(variant), symbolic_kinematics(variant), cfg.collision_margin_m,
+                              cfg.collision_self_margin_m)
+
+
+def end_constraints(q, variant: str = "paper", tol_rad: float = 1e-3, tol_cm: float = 0.05) -> list[str]:
+    """The OCP's constraints active at the arm configuration ``q`` (a run's last joint state): joints
+    within ``tol_rad`` of a limit, det(J J^T) within 2 % of the OCP's stage threshold (eq. 15e), the
+    collision rows of the robot's own body within ``tol_cm`` of their margin (``mmpc.nmpc.collision_rows``)."""
+    from mmpc.model.robot import cached_robot
+
+    robot = cached_robot(variant)
+    cfg, rows = _ocp_rows(variant)
+    q = np.asarray(q, float)
+    out = [f"q{i + 1} at its {'lower' if q[i] - lo < hi - q[i] else 'upper'} limit {q[i]:+.3f}"
+           for i, (lo, hi) in enumerate(zip(robot.q_lower, robot.q_upper)) if min(q[i] - lo, hi - q[i]) < tol_rad]
+    det = float(robot.manipulability(q))
+    if det < 1.02 * cfg.singularity_threshold:
+        out.append(f"det(J J^T) {det:.2e} at the OCP's bound {cfg.singularity_threshold:.0e}")
+    clear = rows.self_clearances([q])[0]
+    out += [f"{rows.labels[i]} on its row ({clear[i]:+.2f} cm)" for i in np.argsort(clear) if clear[i] < tol_cm]
+    return out
+
+
+def last_arm_q(mcap_path: str | Path, variant: str = "paper") -> np.ndarray | None:
+    """The plant's last arm joint positions in the log (``joint_states``), rad."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from mmpc.model.robot import cached_robot
+    from mmpc.msgs import topics
+
+    names, last = cached_robot(variant).arm_joint_names, None
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=[topics.topic("joint_states").ros_name]):
+            pos = dict(zip(msg.name, msg.position))
+            if all(n in pos for n in names):
+                last = pos
+    return None if last is None else np.array([last[n] for n in names])
+
+
 # --------------------------------------------------------------------------- the runs
 @dataclass
 class GoalRun:
@@ -192,6 +243,7 @@ class GoalRun:
     contact_samples: int | None = None  # samples (10 Hz) of the run with a contact, exact shapes (path_contacts)
     deepest_contact: str = ""
     halving_s: float | None = None      # the true position error's halving time over the run's last 30 s (closing)
+    active_at_end: list[str] = field(default_factory=list)   # the OCP's constraints active at the last joint state
     planner: PlannerRecord | None = None
     events: list[str] = field(default_factory=list)   # the planner's notable events (stuck, goal_rejected, ...)
     error: str | None = None
@@ -232,6 +284,8 @@ class GoalRun:
             parts.append(f"e_p halving every {self.halving_s:.0f} s over the last {CLOSING_WINDOW_S:.0f} s{more}")
         if self.contact_samples or self.violations:
             parts.append(f"violations {self.violations}, contact samples {self.contact_samples} ({self.deepest_contact})")
+        if self.active_at_end:
+            parts.append(f"at the end: {', '.join(self.active_at_end)}")
         if p.failed:
             parts.append(f"last failure: {p.last_failure!r}")
         parts.append(f"last status: {p.last_status!r}")
@@ -277,6 +331,9 @@ def judge_log(g, mcap: Path, variant: str, *, stop: str = "", exit_code: int | N
         gr.violations, gr.violations_detail = s.constraint_violations, _nonzero(s.violations_detail)
         gr.planner = planner_record(mcap)
         _, gr.contact_samples, gr.deepest_contact = path_contacts(mcap, variant)
+        if not gr.converged:
+            q_end = last_arm_q(mcap, variant)
+            gr.active_at_end = [] if q_end is None else end_constraints(q_end, variant)
         events = read_events(Path(mcap))
         gr.events = [e for e in events if e.split(" ", 1)[0] in _NOTABLE]
         if not gr.stop:
