@@ -192,15 +192,18 @@ def test_each_run_gets_one_outcome_from_its_evidence():
             run(3, planner=PlannerRecord(solves=100, failed=95)), run(4, events=["gave_up t=60s reason=at rest"]),
             run(5, events=["stuck t=30s", "recovered t=35s"], halving_s=40.0),
             run(6, events=["stuck t=30s"]), run(7), run(8, error="goal_8.mcap: no log"), run(9, halving_s=30.0, final_position_error_m=4e-3)]
+    runs.append(run(10, converged=True, violations=2, violations_detail={"violation.manipulability.episodes": 2.0,
+                                                                         "violation.manipulability.worst_det": 7.8e-07}))
     kinds = [r.kind for r in runs]
-    assert kinds == ["converged", "contact", "frozen", "gave up", "slow", "stuck", "stalled", "error", "slow"]
+    assert kinds == ["converged", "contact", "frozen", "gave up", "slow", "stuck", "stalled", "error", "slow", "violation"]
     assert set(kinds) <= set(FAILURE_KINDS)
     text = table_text(runs)
-    assert "1 of 9 goals converged" not in text and "2 of 9 goals converged" in text   # converged counts the truth
+    assert "3 of 10 goals converged" in text                                   # converged counts the truth
+    assert "- goal 10 (from scenario 3): **violation**" in text and "plant violations: manipulability 2 (worst det 7.8e-07)" in text
     assert "- goal 1 " not in text and "- goal 2 (from scenario 3): **contact**" in text
     assert "e_p halving every 40 s over the last 30 s," in text                 # no final error: no estimate
     assert "e_p halving every 30 s over the last 30 s (at that rate within 1 mm about 60 s later)" in text   # 4 mm: 2 halvings
-    assert "By outcome: error 1, contact 1, frozen 1, gave up 1, stuck 1, slow 2, stalled 1" in text
+    assert "By outcome: error 1, contact 1, violation 1, frozen 1, gave up 1, stuck 1, slow 2, stalled 1" in text
 
 
 def test_recheck_keeps_the_ocps_margin_and_can_say_no():

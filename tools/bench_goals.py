@@ -51,7 +51,8 @@ FROZEN_FRACTION = 0.9       # a run whose solves failed at least this often is "
 #: What a goal's run came to (``GoalRun.kind``), the first that applies, in this order:
 FAILURE_KINDS = {
     "error": "the run or its log could not be judged",
-    "contact": "the plant saw a violation, or the ground truth put into the exact shapes a contact",
+    "contact": "the ground truth put into the exact shapes, or the plant, saw two bodies overlap",
+    "violation": "the plant counted a violation of another constraint (joint, speed, box, det(J J^T))",
     "frozen": f"at least {FROZEN_FRACTION:.0%} of the solves failed (the fallback command was sent)",
     "gave up": "the planner said it cannot reach the goal (progress supervision: gave_up)",
     "stuck": "the planner said it was stuck (a stuck event no recovery or convergence followed)",
@@ -255,8 +256,10 @@ class GoalRun:
         words = [e.split(" ", 1)[0] for e in self.events]
         if self.error:
             return "error"
-        if self.violations or self.contact_samples:
+        if self.contact_samples or (self.violations_detail or {}).get("violation.contact.episodes"):
             return "contact"
+        if self.violations:
+            return "violation"
         if self.converged:
             return "converged"
         if p.solves and p.failed >= FROZEN_FRACTION * p.solves:
@@ -282,8 +285,15 @@ class GoalRun:
                 more = (f" (at that rate within {POS_TOL_M * 1e3:g} mm about "
                         f"{self.halving_s * math.log2(self.final_position_error_m / POS_TOL_M):.0f} s later)")
             parts.append(f"e_p halving every {self.halving_s:.0f} s over the last {CLOSING_WINDOW_S:.0f} s{more}")
-        if self.contact_samples or self.violations:
-            parts.append(f"violations {self.violations}, contact samples {self.contact_samples} ({self.deepest_contact})")
+        if self.contact_samples:
+            parts.append(f"contact samples {self.contact_samples} (deepest {self.deepest_contact})")
+        if self.violations:
+            episodes = {k.split(".")[1]: v for k, v in (self.violations_detail or {}).items() if k.endswith(".episodes")}
+            worst = {k.split(".")[1]: (k.split(".")[2], v) for k, v in (self.violations_detail or {}).items()
+                     if k.split(".")[-1].startswith("worst")}
+            parts.append("plant violations: " + ", ".join(
+                f"{name} {n:g}" + (f" (worst {worst[name][0][6:]} {worst[name][1]:.3g})" if name in worst else "")
+                for name, n in episodes.items() if n))
         if self.active_at_end:
             parts.append(f"at the end: {', '.join(self.active_at_end)}")
         if p.failed:
