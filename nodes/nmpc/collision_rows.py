@@ -47,6 +47,7 @@ from mmpc.model.collision import CollisionModel
 from mmpc.model.obstacles import (KINDS, MAX_OBSTACLES, Obstacle, footprint_signed_distance_sx, signed_distance_sx,
                                   size3)
 from mmpc.model.prediction import NX, rot_z_sx
+from mmpc.model.prediction import StateIndex as XI  # named views of the 20-state (p, theta, q, yaw)
 from mmpc.model.symbolic import SymbolicKinematics
 
 __all__ = ["CollisionRows", "OBSTACLE_PARAMS", "CM_PER_M", "obstacle_parameters", "PAIR_LINKS"]
@@ -168,7 +169,7 @@ class CollisionRows:
         m = self.margin_m
         # --- world rows (broad phase: each OCP row carries its obstacle and a one-hot sphere choice)
         x = ca.SX.sym("x", NX)
-        p_ee, qx, yaw = x[0:3], x[12:19], x[19]
+        p_ee, qx, yaw = x[XI.p], x[XI.q], x[XI.yaw.start]
         Rb = rot_z_sx(yaw)
         p_base_ee = kin.fk_base_ee_fn(qx)[0]
         Cx = col.sphere_centers_base_sx(qx)

@@ -37,6 +37,8 @@ from mmpc.model.metrics import integrate_base_pose, u_violation
 from mmpc.model.pose import orientation_error_metric, project_so3, rotation_angle
 from mmpc.model.obstacles import Obstacle
 from mmpc.model.prediction import NU
+from mmpc.model.prediction import ControlIndex as UI  # named views of the 10-control (u, qdot)
+from mmpc.model.prediction import StateIndex as XI  # named views of the 20-state (p, theta, q, yaw)
 from mmpc.model.robot import RobotModel
 from mmpc.nmpc.backends import SolveOutcome, Status, make_backend
 from mmpc.nmpc.config import NmpcConfig
@@ -257,7 +259,7 @@ class Nmpc:
             last = ocp.x_slice(self.N)
             x_prev, u_prev = self._w[ocp.x_slice(self.N - 1)], self._w[ocp.u_slice(self.N - 1)]
             x_next = np.asarray(self._predict(x_prev, u_prev, self.config.tau_s)).ravel()
-            x_next[12:19] = np.clip(x_next[12:19], ocp.q_lower, ocp.q_upper)
+            x_next[XI.q] = np.clip(x_next[XI.q], ocp.q_lower, ocp.q_upper)
             self._w[last] = x_next
 
     def _cold_guess(self, x_hat: np.ndarray, measured: MeasuredState, R_ref: np.ndarray) -> bool:
@@ -283,7 +285,7 @@ class Nmpc:
     def _command_in_U(self, u_full: np.ndarray) -> tuple[np.ndarray | None, float]:
         """(command clipped onto U, relative violation before clipping); None if beyond command_tol."""
         ocp = self.ocp
-        u, qdot = np.array(u_full[0:3], float), np.array(u_full[3:10], float)
+        u, qdot = np.array(u_full[UI.u], float), np.array(u_full[UI.qdot], float)
         violation = max(u_violation(ocp.H, ocp.omega_max_rad_s, ocp.qdot_max_rad_s, u, qdot), 0.0)
         if not violation <= self.config.command_tol:  # also a non-finite command (inf)
             return None, violation
@@ -301,7 +303,7 @@ class Nmpc:
     def _set_first_substep_bounds(self, x_hat: np.ndarray) -> None:
         rows = self.ocp.first_substep_rows
         if rows.size:
-            floor = self._first_period_floor(float(self.ocp.sx.singularity(x_hat[12:19])))
+            floor = self._first_period_floor(float(self.ocp.sx.singularity(x_hat[XI.q])))
             self.backend.lbg[rows] = self.ocp.sing_scale * floor
 
     #: Fractions of the solver's first control tried, in order, when the whole of it fails the
@@ -341,8 +343,8 @@ class Nmpc:
         two its penalty has weighed the step."""
         ocp = self.ocp
         sing = ocp.sx.singularity
-        q0 = x_hat[12:19]
-        q1 = q0 + self.config.tau_s * u_cmd[3:10]
+        q0 = x_hat[XI.q]
+        q1 = q0 + self.config.tau_s * u_cmd[UI.qdot]
         c0, c1 = float(sing(q0)), float(sing(q1))
         slack = 1e-6 * abs(ocp.c_min)        # solver tolerance on an active constraint
         M = self.config.singularity_substeps  # and between: the joints move on a straight line
@@ -360,16 +362,16 @@ class Nmpc:
         x = x_hat
         sing = ocp.sx.singularity
         M = cfg.singularity_substeps
-        floor = min(ocp.c_check, float(sing(x_hat[12:19])))
+        floor = min(ocp.c_check, float(sing(x_hat[XI.q])))
         for u in U_tail:
             if self._command_in_U(u)[0] is None:
                 return False
-            q0 = x[12:19]
-            if any(float(sing(q0 + (j * cfg.tau_s / M) * u[3:10])) < floor for j in range(1, M)):
+            q0 = x[XI.q]
+            if any(float(sing(q0 + (j * cfg.tau_s / M) * u[UI.qdot])) < floor for j in range(1, M)):
                 return False
             floor = ocp.c_check
             x = np.asarray(self._predict(x, u, cfg.tau_s)).ravel()
-            q, p = x[12:19], x[0:3]
+            q, p = x[XI.q], x[XI.p]
             if np.any(q < ocp.q_lower) or np.any(q > ocp.q_upper):
                 return False
             if np.any(p < ocp.box_lower_m) or np.any(p > ocp.box_upper_m):
@@ -400,13 +402,13 @@ class Nmpc:
         if col is None:
             return None
         tau, Mc = self.config.tau_s, self.config.collision_substeps
-        q0 = x_hat[12:19]
-        q1 = q0 + tau * u_cmd[3:10]
+        q0 = x_hat[XI.q]
+        q1 = q0 + tau * u_cmd[UI.qdot]
         margin_cm = 100.0 * col.self_margin_m
         rows = col.self_clearances([q0] + [q0 + (j / Mc) * (q1 - q0) for j in range(1, Mc + 1)]) + margin_cm
         now, nxt = np.tile(rows[0], Mc), rows[1:].ravel()
         if self._obstacles:
-            base1 = integrate_base_pose(np.asarray(measured.base_pose, float), u_cmd[0:3], tau)
+            base1 = integrate_base_pose(np.asarray(measured.base_pose, float), u_cmd[UI.u], tau)
             p1, R1 = self.robot.fk_world_ee(base1, q1)
             x1 = np.concatenate([p1, R1.reshape(9, order="F"), q1, [base1[2]]])
             now = np.concatenate([now, *(100.0 * v.ravel() for v in col.world_clearances(x_hat, self._obstacles))])
@@ -446,11 +448,11 @@ class Nmpc:
                 step_fraction=1.0) -> NmpcResult:
         p_meas, R_meas = np.asarray(measured.p_world_ee, float), measured_R(measured)
         return NmpcResult(  # the times last (keywords are evaluated in order): the whole solve() call
-            u=u_cmd[0:3].copy(), qdot=u_cmd[3:10].copy(), fallback=fallback, status=int(status), status_text=text,
+            u=u_cmd[UI.u].copy(), qdot=u_cmd[UI.qdot].copy(), fallback=fallback, status=int(status), status_text=text,
             iterations=int(iterations), cost=float(cost),
             backend=self.backend.name, position_error_m=float(np.linalg.norm(p_meas - p_ref)),
-            orientation_error=orientation_error_metric(R_meas, R_ref), predicted_p_world_ee=X[:, 0:3].copy(),
-            predicted_theta=X[:, 3:12].copy(), planned_controls=np.vstack([u_cmd, U[1:]]), clipped=clipped,
+            orientation_error=orientation_error_metric(R_meas, R_ref), predicted_p_world_ee=X[:, XI.p].copy(),
+            predicted_theta=X[:, XI.theta].copy(), planned_controls=np.vstack([u_cmd, U[1:]]), clipped=clipped,
             u_violation=float(violation), cold_start=cold,
             half_turn_seed=seeded, converged=converged, step_fraction=step_fraction,
             solve_time_s=time.perf_counter() - t0[0], solve_cpu_time_s=time.process_time() - t0[1])

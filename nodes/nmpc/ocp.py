@@ -57,6 +57,8 @@ import numpy as np
 
 from mmpc.model.collision import collision_model
 from mmpc.model.prediction import NU, NX, PredictionModel, PredictionState
+from mmpc.model.prediction import ControlIndex as UI  # named views of the 10-control (u, qdot)
+from mmpc.model.prediction import StateIndex as XI  # named views of the 20-state (p, theta, q, yaw)
 from mmpc.model.robot import RobotModel
 from mmpc.model.symbolic import SymbolicKinematics
 from mmpc.nmpc.collision_rows import CM_PER_M, CollisionRows
@@ -272,11 +274,11 @@ class NmpcOcp:
             stages.defect(k, fns.dynamics(X[k], U[k], tau) - X[k + 1])
         # --- path constraints on the controls (15d): U_mr, |H u|_inf <= omega_max (eq. 2), hard
         for k in range(N):
-            stages.path(k, ca.mtimes(ca.DM(self.H), U[k][0:3]), -self.omega_max_rad_s, self.omega_max_rad_s)
+            stages.path(k, ca.mtimes(ca.DM(self.H), U[k][UI.u]), -self.omega_max_rad_s, self.omega_max_rad_s)
         if self.soft:
             lo, hi = self.box_lower_m, self.box_upper_m
             for k in range(N):
-                q_at = lambda a: X[k][12:19] + (a * tau) * U[k][3:10]  # noqa: E731 - the joints move on straight lines
+                q_at = lambda a: X[k][XI.q] + (a * tau) * U[k][UI.qdot]  # noqa: E731 - the joints move on straight lines
                 x_end = fns.dynamics(X[k], U[k], tau)                          # = x_{k+1} (hard defect)
                 s = lambda kind, j: S[k][self.slack_index(kind, j)]  # noqa: E731 - period k's slacks
                 # (15e) at M points of period k, the last one x_{k+1}: log det in nepers or det / eps
@@ -298,17 +300,17 @@ class NmpcOcp:
             # --- singularity (15e) between the stages: the joints move on straight lines in a period
             for k in range(N):
                 for j in range(1, M):
-                    stages.path(k, fns.singularity(X[k][12:19] + (j * tau / M) * U[k][3:10]), self.c_min, _INF,
+                    stages.path(k, fns.singularity(X[k][XI.q] + (j * tau / M) * U[k][UI.qdot]), self.c_min, _INF,
                                 kind="singularity", point=j)
                 if col is not None:
                     for j in range(1, Mc):
-                        stages.path(k, fns.collision_self(X[k][12:19] + (j * tau / Mc) * U[k][3:10], S_self), 0.0, _INF,
+                        stages.path(k, fns.collision_self(X[k][XI.q] + (j * tau / Mc) * U[k][UI.qdot], S_self), 0.0, _INF,
                                     kind="collision", point=j)
             # --- singularity (15e), corrected: det(J J^T) >= factor * eps on the predicted stages
             for k in range(1, N + 1):
-                stages.path(k, fns.singularity(X[k][12:19]), self.c_min, _INF, kind="singularity", point=0, end=True)
+                stages.path(k, fns.singularity(X[k][XI.q]), self.c_min, _INF, kind="singularity", point=0, end=True)
                 if col is not None:
-                    stages.path(k, fns.collision_self(X[k][12:19], S_self), 0.0, _INF, kind="collision", point=0, end=True)
+                    stages.path(k, fns.collision_self(X[k][XI.q], S_self), 0.0, _INF, kind="collision", point=0, end=True)
                     stages.path(k, fns.collision_world(X[k], P_world), 0.0, _INF, kind="obstacle", point=0, end=True)
         return stages.emit()
 
@@ -318,11 +320,11 @@ class NmpcOcp:
         lbw, ubw = np.full(self.nw, -_INF), np.full(self.nw, _INF)
         for k in range(self.N):
             u = self.u_slice(k)
-            lbw[u][3:10], ubw[u][3:10] = -self.qdot_max_rad_s, self.qdot_max_rad_s   # (15d) |qdot|_inf <= qdot_max
+            lbw[u][UI.qdot], ubw[u][UI.qdot] = -self.qdot_max_rad_s, self.qdot_max_rad_s   # (15d) |qdot|_inf <= qdot_max
             lbw[self.s_slice(k)] = 0.0                                               # slacks
         for k in range(1, self.N + 1):
             x = self.x_slice(k)
-            lbw[x][12:19], ubw[x][12:19] = self.q_lower, self.q_upper               # (15c) q in Q, hard
+            lbw[x][XI.q], ubw[x][XI.q] = self.q_lower, self.q_upper               # (15c) q in Q, hard
             n_box = 2 if self.soft else 3                                            # soft: z by rows
             lbw[x][0:n_box], ubw[x][0:n_box] = self.box_lower_m[0:n_box], self.box_upper_m[0:n_box]  # (15c) ee box
         return lbw, ubw
