@@ -18,38 +18,29 @@ from typing import Any
 import numpy as np
 
 from mmpc.errors import ConfigError, MessageError
-from mmpc.model.pose import quat_from_rot, rot_from_quat
+from mmpc.model.frames import INERTIAL_FRAMES, ODOM_FRAME
+from mmpc.model.pose import rot_from_quat
 from mmpc.model.trajectory import Trajectory
-from mmpc.msgs import codec
+from mmpc.msgs import codec, convert
 
 __all__ = ["ACCEPTED_FRAMES", "path_msg", "trajectory_from_path", "poses_from_path"]
 
-ACCEPTED_FRAMES = ("odom", "world", "")
-FRAME = "odom"
+ACCEPTED_FRAMES = INERTIAL_FRAMES
 _QUAT_NORM_TOLERANCE = 1e-2
 
-_Time = codec.msg_class("builtin_interfaces/msg/Time")
-_Header = codec.msg_class("std_msgs/msg/Header")
-_Point = codec.msg_class("geometry_msgs/msg/Point")
-_Quaternion = codec.msg_class("geometry_msgs/msg/Quaternion")
-_Pose = codec.msg_class("geometry_msgs/msg/Pose")
 _PoseStamped = codec.msg_class("geometry_msgs/msg/PoseStamped")
 _Path = codec.msg_class("nav_msgs/msg/Path")
 
 
 def _header(stamp_ns: int) -> Any:
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    return _Header(stamp=_Time(sec=sec, nanosec=nanosec), frame_id=FRAME)
+    return codec.header(int(stamp_ns), ODOM_FRAME)
 
 
 def path_msg(stamps_ns, P_world_ee, R_world_ee, stamp_ns: int | None = None) -> Any:
     """A Path of the poses (P (n, 3), R (n, 3, 3)) at ``stamps_ns``, in odom (header: ``stamp_ns`` or the first)."""
     poses = []
     for t, p, R in zip(stamps_ns, np.asarray(P_world_ee, float), np.asarray(R_world_ee, float)):
-        qx, qy, qz, qw = (float(v) for v in quat_from_rot(R))
-        poses.append(_PoseStamped(header=_header(int(t)), pose=_Pose(
-            position=_Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-            orientation=_Quaternion(x=qx, y=qy, z=qz, w=qw))))
+        poses.append(_PoseStamped(header=_header(int(t)), pose=convert.pose(p, R)))
     first = int(stamps_ns[0]) if len(poses) else 0
     return _Path(header=_header(first if stamp_ns is None else stamp_ns), poses=poses)
 
