@@ -180,7 +180,7 @@ class FailingNmpc:
         p = np.asarray(measured.p_world_ee, float)
         return NmpcResult(u=np.zeros(3), qdot=np.zeros(7), fallback="zero", status=3, status_text="qp failed",
                           iterations=1, solve_time_s=0.001, solve_cpu_time_s=0.001, cost=math.nan, backend="stand-in",
-                          position_error_m=0.0, orientation_error=0.0, predicted_p_world_ee=np.tile(p, (6, 1)),
+                          predicted_p_world_ee=np.tile(p, (6, 1)),
                           predicted_theta=np.tile(np.eye(3).reshape(-1), (6, 1)), planned_controls=np.zeros((5, 10)))
 
     def reset(self) -> None:

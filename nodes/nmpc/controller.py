@@ -34,7 +34,7 @@ import numpy as np
 
 from mmpc.model.mecanum import scale_to_wheel_limit
 from mmpc.model.metrics import integrate_base_pose, u_violation
-from mmpc.model.pose import orientation_error_metric, project_so3, rotation_angle
+from mmpc.model.pose import project_so3, rotation_angle
 from mmpc.model.obstacles import Obstacle
 from mmpc.model.prediction import NU
 from mmpc.model.prediction import ControlIndex as UI  # named views of the 10-control (u, qdot)
@@ -85,8 +85,6 @@ class NmpcResult:
     solve_cpu_time_s: float            # CPU time of this process during it (the load of other processes excluded)
     cost: float                        # J of eq. (13) at the solution (nan on failure)
     backend: str
-    position_error_m: float            # |p - p_ref| at the measured state
-    orientation_error: float           # E^theta = 3 - tr(R R_ref^T), eq. (16), at the measured state
     predicted_p_world_ee: np.ndarray   # (N+1, 3) the predicted ee path (the measured state repeated on failure)
     predicted_theta: np.ndarray        # (N+1, 9) the predicted f(R_world_ee) (Euler-integrated: not on SO(3))
     planned_controls: np.ndarray       # (N, 10) the plan [u, qdot] per stage (row 0 is the command)
@@ -446,12 +444,10 @@ class Nmpc:
     def _result(self, t0, u_cmd, fallback, status, text, iterations, cost, X, U, measured, p_ref, R_ref, *,
                 clipped=False, violation=0.0, cold=False, seeded=False, converged=False,
                 step_fraction=1.0) -> NmpcResult:
-        p_meas, R_meas = np.asarray(measured.p_world_ee, float), measured_R(measured)
         return NmpcResult(  # the times last (keywords are evaluated in order): the whole solve() call
             u=u_cmd[UI.u].copy(), qdot=u_cmd[UI.qdot].copy(), fallback=fallback, status=int(status), status_text=text,
             iterations=int(iterations), cost=float(cost),
-            backend=self.backend.name, position_error_m=float(np.linalg.norm(p_meas - p_ref)),
-            orientation_error=orientation_error_metric(R_meas, R_ref), predicted_p_world_ee=X[:, XI.p].copy(),
+            backend=self.backend.name, predicted_p_world_ee=X[:, XI.p].copy(),
             predicted_theta=X[:, XI.theta].copy(), planned_controls=np.vstack([u_cmd, U[1:]]), clipped=clipped,
             u_violation=float(violation), cold_start=cold,
             half_turn_seed=seeded, converged=converged, step_fraction=step_fraction,
@@ -463,16 +459,12 @@ class Nmpc:
         try:
             p_meas = np.asarray(measured.p_world_ee, float).reshape(3)
             R_meas = measured_R(measured)
-            p_ref, R_ref = _reference(reference)
-            e_p = float(np.linalg.norm(p_meas - p_ref)) if p_ref is not None else float("nan")
-            e_r = orientation_error_metric(R_meas, R_ref) if p_ref is not None else float("nan")
         except Exception:  # noqa: BLE001 - bad input: report what we can
-            p_meas, R_meas, e_p, e_r = np.full(3, np.nan), np.eye(3), float("nan"), float("nan")
+            p_meas, R_meas = np.full(3, np.nan), np.eye(3)
         return NmpcResult(  # the times last (keywords are evaluated in order): the whole solve() call
             u=np.zeros(3), qdot=np.zeros(7), fallback="zero", status=int(status), status_text=text,
             iterations=int(iterations), cost=float("nan"),
-            backend=self.backend.name, position_error_m=e_p, orientation_error=e_r,
-            predicted_p_world_ee=np.tile(p_meas, (N + 1, 1)),
+            backend=self.backend.name, predicted_p_world_ee=np.tile(p_meas, (N + 1, 1)),
             predicted_theta=np.tile(R_meas.reshape(9, order="F"), (N + 1, 1)), planned_controls=np.zeros((N, 10)),
             cold_start=cold, half_turn_seed=seeded,
             solve_time_s=time.perf_counter() - t0[0], solve_cpu_time_s=time.process_time() - t0[1])
@@ -515,9 +507,3 @@ def _reference_stages(reference, n: int | None) -> tuple[np.ndarray | None, np.n
     if n is not None and P.shape[0] == 1:
         P, Rs = np.repeat(P, n, axis=0), np.repeat(Rs, n, axis=0)
     return P, Rs
-
-
-def _reference(reference) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """The reference now (stage 0): (p (3,), R (3, 3)), or (None, None)."""
-    P, Rs = _reference_stages(reference, None)
-    return (None, None) if P is None else (P[0], Rs[0])

@@ -293,10 +293,10 @@ class PlannerCore:
         """The zero command for a snapshot, without a solve (the planner gave up on the goal)."""
         self.held_steps += 1
         n = int(self.params.nmpc.horizon)
-        result = NmpcResult(  # its errors are the step's, filled in by assess
+        result = NmpcResult(  # the errors are the step's, computed once, by assess
             u=np.zeros(3), qdot=np.zeros(7), fallback="zero", status=HELD_STATUS, status_text=HELD_TEXT,
             iterations=0, solve_time_s=0.0, solve_cpu_time_s=0.0, cost=math.nan, backend=self.params.nmpc.backend,
-            position_error_m=math.nan, orientation_error=math.nan, predicted_p_world_ee=np.tile(m.p_world_ee, (n + 1, 1)),
+            predicted_p_world_ee=np.tile(m.p_world_ee, (n + 1, 1)),
             predicted_theta=np.tile(vec9(m.R_world_ee), (n + 1, 1)), planned_controls=np.zeros((n, 10)))
         return PlannerStep(
             state_stamp_ns=stamp_ns, u=np.zeros(3), qdot=np.zeros(7), fallback="zero",
