@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from mmpc.model.pose import rot_z
+from mmpc.model.prediction import NX
+from mmpc.model.prediction import StateIndex as XI
 from mmpc.model.robot import RobotModel
 from mmpc.model.scenarios import load_scenarios
 from mmpc.nmpc import MeasuredState, Nmpc, NmpcConfig, Status
@@ -192,6 +194,30 @@ def test_half_turn_direction(robot, scenarios):
     omega = rot_z(m.base_pose[2]) @ robot.jacobian_base(m.q)[3:6] @ qdot
     assert omega[2] < 0 and abs(omega[2]) > 10 * np.linalg.norm(omega[:2])
     assert half_turn_direction(m.R_world_ee, scenarios[2].R_ref, m.q, 0.0, robot, 0.35) is None
+
+
+def test_a_command_whose_path_crosses_the_singular_set_between_the_substeps_is_not_sent(fast, robot):
+    """The next-instant check samples det(J J^T) along the whole commanded joint path, not only at
+    the OCP's substeps: a state and command logged in paper scenario 8 with S_p = 50 (the stack,
+    t = 3.0 s; issue 13) pass det >= 1.5 eps at the four substeps and the end, yet the straight
+    path goes through det 5e-12 at 96 ms (the plant counted it). The check refuses it; a path
+    that stays above the threshold passes."""
+    q0 = np.array([-0.374653, -1.018854, -1.218695, 0.278429, -1.218771, -1.082697, -0.091429])
+    qdot = np.array([-0.5, 8e-06, -0.5, -0.5, -0.5, -0.5, 0.5])
+    tau, cfg = fast.config.tau_s, fast.config
+    eps_check = cfg.singularity_check_factor * cfg.eps_manipulability
+    M = cfg.singularity_substeps
+    coarse = [robot.manipulability(q0 + (j / M) * tau * qdot) for j in range(M + 1)]
+    fine = [robot.manipulability(q0 + s * qdot) for s in np.linspace(0.0, tau, 361)]
+    assert min(coarse) >= eps_check and min(fine) < 1e-10      # what the substeps alone would accept
+    x_hat = np.zeros(NX)
+    x_hat[XI.q] = q0
+    u = np.concatenate([np.zeros(3), qdot])
+    assert not fast._step_keeps_manipulability(x_hat, u)
+    assert fast._step_keeps_manipulability(x_hat, 0.0 * u)     # standing still keeps det
+    assert fast._step_keeps_manipulability(x_hat, 0.05 * u)    # 0.4 mrad: det stays above 1e-5
+    # the points: at most singularity_check_step_rad apart at full speed
+    assert tau * np.max(robot.qdot_max_rad_s) / (fast._path_s.size + 1) <= cfg.singularity_check_step_rad
 
 
 def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot, scenarios):

@@ -16,7 +16,8 @@ Failure handling (``result.fallback``):
   |qdot|_inf <= qdot_max) and clipped onto it if it is outside by no more than
   ``command_tol`` (relative; ``result.clipped``), else the solve counts as failed;
 - the command must also keep det(J J^T) >= ``singularity_check_factor`` * eps at the next
-  instant (exact joint integration), or raise it; else the solve counts as failed
+  instant (exact joint integration) and along the way to it (points ``singularity_check_step_rad``
+  apart), or raise it; else the solve counts as failed
   (``Status.SINGULAR_STEP``); and it must bring no covering sphere into contact with the body,
   the floor or an obstacle (``Status.COLLISION_STEP``);
 - ``shifted``: the solve failed or overran ``time_budget_s``: the next control of the last
@@ -26,6 +27,7 @@ Failure handling (``result.fallback``):
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Literal
@@ -143,6 +145,13 @@ class Nmpc:
         self._ref: tuple[np.ndarray, np.ndarray] | None = None
         self._predict = ocp.model.f_mm_fn
         self._obstacles: tuple[Obstacle, ...] = ()
+        # the next-instant checks' points along a period's joint path (_path_min): at most
+        # singularity_check_step_rad apart at full speed, the OCP's substeps among them
+        M = config.singularity_substeps
+        reach_rad = config.tau_s * float(np.max(ocp.qdot_max_rad_s))
+        K = M * max(1, math.ceil(reach_rad / config.singularity_check_step_rad / M))
+        self._path_s = np.arange(1, K) / K                       # strictly inside the period
+        self._sing_path = ocp.sx.singularity.map(K - 1) if K > 1 else None
         #: CPU s of the last solve's parts (broad phase, the backend's PROFILE_KEYS, the next-instant
         #: checks of _safe_step); ``mmpc bench --profile`` tabulates them
         self.profile: dict[str, float] = {}
@@ -345,13 +354,22 @@ class Nmpc:
         q1 = q0 + self.config.tau_s * u_cmd[UI.qdot]
         c0, c1 = float(sing(q0)), float(sing(q1))
         slack = 1e-6 * abs(ocp.c_min)        # solver tolerance on an active constraint
-        M = self.config.singularity_substeps  # and between: the joints move on a straight line
-        floor = min(ocp.c_check, c0)
-        for j in range(1, M):
-            c = float(sing(q0 + (j / M) * (q1 - q0)))
-            if c < floor - slack:
-                return False
+        floor = min(ocp.c_check, c0)          # and between: the joints move on a straight line
+        if self._path_min(q0, q1 - q0) < floor - slack:
+            return False
         return c1 >= ocp.c_check - slack or c1 >= c0
+
+    def _path_min(self, q0: np.ndarray, dq_rad: np.ndarray) -> float:
+        """The least (15e) function c(q) on the straight joint path q0 + s dq_rad, 0 < s < 1, at points
+        at most ``singularity_check_step_rad`` apart at full speed (the OCP's substeps among them).
+
+        Why so dense (paper scenario 8 with S_p 50, issue 13): at 0.5 rad/s a commanded path crossed
+        the arm's singular set between the 37.5 ms substeps, det(J J^T) 4e-12 at the plant between
+        samples of 1.7e-6 and more. A non-finite value (log of a det rounded below 0) counts as -inf."""
+        if self._sing_path is None:
+            return math.inf
+        c = np.asarray(self._sing_path(q0[:, None] + dq_rad[:, None] * self._path_s[None, :]), float)
+        return float(np.min(np.nan_to_num(c, nan=-np.inf)))
 
     def _tail_feasible(self, x_hat: np.ndarray, U_tail: np.ndarray) -> bool:
         """Does the plan's remaining controls, from x_hat with the model, meet the OCP's hard
@@ -359,13 +377,11 @@ class Nmpc:
         ocp, cfg = self.ocp, self.config
         x = x_hat
         sing = ocp.sx.singularity
-        M = cfg.singularity_substeps
         floor = min(ocp.c_check, float(sing(x_hat[XI.q])))
         for u in U_tail:
             if self._command_in_U(u)[0] is None:
                 return False
-            q0 = x[XI.q]
-            if any(float(sing(q0 + (j * cfg.tau_s / M) * u[UI.qdot])) < floor for j in range(1, M)):
+            if self._path_min(x[XI.q], cfg.tau_s * u[UI.qdot]) < floor:
                 return False
             floor = ocp.c_check
             x = np.asarray(self._predict(x, u, cfg.tau_s)).ravel()
