@@ -35,11 +35,10 @@ class NmpcConfig:
       tau_s, horizon                 sampling time and N
       Q_p, Q_theta, S_p, S_theta, R  stage / terminal weights of eq. (13); scalar or diagonal
       S_p_collision                  the terminal position weight used instead of S_p while the
-                                     collision rows are on (None: S_p). The paper scenarios 3-6 set
-                                     50 (launch_configs/scenarios/chassis_row.yaml, included by
-                                     scenario_3..6.yaml): their upper arm rides
-                                     the chassis row, a slow mode with S_p = 2 (README); with the
-                                     rows off S_p applies, so the paper's OCP stays whole
+                                     collision rows are on (None: S_p); 50: where the upper arm
+                                     rides the chassis row (paper scenarios 3-6) S_p = 2 leaves a
+                                     slow mode (a 45 s time constant, README); with the rows off S_p
+                                     applies, so the paper's OCP stays whole
       joint_limit_margin_rad         the joint limits (15c) the OCP imposes on its predicted stages
                                      are the URDF's backed off by this: a plan that rides a limit
                                      puts the joint on the plant's mechanical stop, where a slow
@@ -81,6 +80,14 @@ class NmpcConfig:
                                      det): the plant's guarantee with room for its lag. Between it
                                      and the OCP's (soft) threshold the penalty has weighed the step
                                      already; refusing there froze the robot (issue 18)
+      singularity_check_step_rad     ... and it samples det(J J^T) along the commanded joint path
+                                     (a straight line) at most this far apart (max-norm, rad): at
+                                     full speed a path can cross the singular set between the OCP's
+                                     substeps (37.5 ms, 19 mrad apart) and come out above the
+                                     threshold (paper scenario 8 with S_p 50: det 4e-12 at the
+                                     plant between samples of 1.7e-6; README). 2 mrad keeps a dip
+                                     between two samples within a factor 1.25 (log det moves about
+                                     1 per 4-5 mrad there), under the factor 1.5 to eps
       soft_constraints               the state rows (box, (15e), collisions) with slacks and an
                                      exact L1 penalty, so every QP is feasible (issue 18); U and
                                      the joint limits stay hard. False: all hard, the box as bounds
@@ -151,7 +158,7 @@ class NmpcConfig:
     Q_p: Weight = 2.0
     Q_theta: Weight = 15.0
     S_p: Weight = 2.0
-    S_p_collision: Weight | None = None
+    S_p_collision: Weight | None = 50.0
     S_theta: Weight = 15.0
     R: Weight = 1.0
     joint_limit_margin_rad: float = 0.002
@@ -164,6 +171,7 @@ class NmpcConfig:
     singularity_substeps: int = 4
     singularity_form: Literal["det", "log_det"] = "log_det"
     singularity_check_factor: float = 1.5
+    singularity_check_step_rad: float = 0.002
     soft_constraints: bool = True
     penalty_box: float = 100.0
     penalty_singularity: float = 100.0
@@ -206,7 +214,7 @@ class NmpcConfig:
 
         for name in ("tau_s", "eps_manipulability", "rti_step_tol", "qp_tol", "ipopt_tol", "command_tol",
                      "reference_jump_m", "reference_jump_rad", "penalty_box", "penalty_singularity",
-                     "penalty_collision", "slack_hessian"):
+                     "penalty_collision", "slack_hessian", "singularity_check_step_rad"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise bad(name, "a finite number > 0")
