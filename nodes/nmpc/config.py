@@ -247,7 +247,7 @@ class NmpcConfig:
             raise bad("backend", f"one of {', '.join(BACKENDS)}")
         weights = (("Q_p", 3), ("S_p", 3), ("Q_theta", 9), ("S_theta", 9), ("R", 10))
         for name, n in weights + ((("S_p_collision", 3),) if self.S_p_collision is not None else ()):
-            d = self._diag(name, n)
+            d = self._diag(name, n, as_set=True)
             if not np.all(d >= 0) or (name == "R" and not np.all(d > 0)):
                 raise bad(name, "non-negative weights (R positive)" )
         lo, hi, margin = (np.asarray(v, float) for v in (self.ee_box_lower_m, self.ee_box_upper_m, self.ee_box_margin_m))
@@ -260,8 +260,9 @@ class NmpcConfig:
                 and lo[2] + margin[2] + floor < hi[2] - margin[2]):
             raise bad("ee_box_floor_margin_m", "a margin >= 0 that leaves a non-empty box")
 
-    def _diag(self, name: str, n: int) -> np.ndarray:
-        v = self.S_p_value if name == "S_p" else getattr(self, name)   # the OCP's S_p: the rule above
+    def _diag(self, name: str, n: int, as_set: bool = False) -> np.ndarray:
+        """The weight as a diagonal: the field as set (``as_set``), else the OCP's (S_p: S_p_value)."""
+        v = self.S_p_value if name == "S_p" and not as_set else getattr(self, name)
         d = np.full(n, float(v)) if isinstance(v, (int, float)) else np.asarray(v, float).reshape(-1)
         if d.shape != (n,) or not np.all(np.isfinite(d)):
             raise ConfigError(f"NmpcConfig '{name}': expected a scalar or {n} finite numbers, got {v!r}")
