@@ -3,6 +3,6 @@
 # and the reference come from launch_configs/scenarios/table1.yaml by the scenario id.
 #   mmpc launch launch_configs/scenario_6.yaml          # the whole stack, until converged or 180 s
 #   mmpc scenarios --only 6                             # the same, then the summary table and figures
-include: [common.yaml, scenarios/chassis_row.yaml]   # the chassis row's terminal weight
+include: common.yaml
 description: "Table 1 scenario 6: [-2, -2, 1.42, 0, 0, 0] -> [0, 0, 0.5, 0, 0, pi]"
 scenario: 6

@@ -242,12 +242,11 @@ def contacts_along(checker, result, tol_m=1e-3):
 @pytest.mark.parametrize("number", [3, 2])
 def test_collision_free_closed_loop(robot, checker, number):
     """With collision avoidance (the default), no state of the loop has a contact deeper than 1 mm
-    (PyBullet, exact shapes); scenario 3 converges within 180 s with its launch file's S_p_collision
-    = 50 (with the paper's S_p = 2 it ends 2.4 mm short: the upper arm rides the chassis row, README),
+    (PyBullet, exact shapes); scenario 3 converges within 180 s with the default S_p_collision = 50
+    (with the paper's S_p = 2 it ends 2.4 mm short: the upper arm rides the chassis row, README),
     scenario 2 (tool up at z 0.5 m) ends at rest short of its goal."""
     s = load_scenarios()[number]
-    # scenario 3 as its launch file sets it: the rows' terminal weight (launch_configs/scenario_3.yaml)
-    nmpc = Nmpc(robot, NmpcConfig(**NO_BUDGET, **({"S_p_collision": 50.0} if number == 3 else {})))
+    nmpc = Nmpc(robot, NmpcConfig(**NO_BUDGET))
     r = run_scenario(s, nmpc, t_max_s=180.0, hold_s=5.0, keep_states=True)
     su = r.summary()
     print(f"\nscenario {number}: converged {r.converged} at {r.settled_at_s}, final error "

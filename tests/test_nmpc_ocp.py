@@ -186,8 +186,10 @@ def test_config_defaults_are_the_paper_and_validated():
     assert cfg.ee_box_upper_m == (3.0, 3.0, 1.43) and cfg.ee_box_lower_m == (-3.0, -3.0, 0.4)
     assert cfg.eps_manipulability == 1e-6 and cfg.singularity_threshold == 2e-6  # the OCP's, with its margin
     assert NmpcConfig(Q_p=(1.0, 2.0, 3.0)).Q_p_diag.tolist() == [1.0, 2.0, 3.0]
-    # S_p_collision: the terminal weight while the collision rows are on (None, the default: S_p)
-    assert cfg.S_p_collision is None and cfg.collision_avoidance and cfg.S_p_diag.tolist() == [2.0] * 3
+    # S_p_collision: the terminal weight while the collision rows are on (50, the default; None: S_p)
+    assert cfg.S_p_collision == 50.0 and cfg.collision_avoidance and cfg.S_p_diag.tolist() == [50.0] * 3
+    assert NmpcConfig(S_p_collision=None).S_p_diag.tolist() == [2.0] * 3
+    assert NmpcConfig(collision_avoidance=False).S_p_diag.tolist() == [2.0] * 3
     assert NmpcConfig(S_p_collision=50.0).S_p_diag.tolist() == [50.0] * 3
     assert NmpcConfig(S_p_collision=50.0, collision_avoidance=False).S_p_diag.tolist() == [2.0] * 3
     assert NmpcConfig(S_p=(1.0, 2.0, 3.0), S_p_collision=50.0, collision_avoidance=False).S_p_diag.tolist() == [1.0, 2.0, 3.0]

@@ -94,9 +94,7 @@ def test_scenario_files_start_where_table1_says(scenario_id):
     assert s["initial_base_pose"] == list(table.initial_base_pose) and s["initial_q"] == list(table.initial_q)
     assert s["reference_pose_zyx"] == list(table.reference_pose_zyx)
     assert plan.spec.timing == "lockstep" and plan.stop_events == ["converged", "gave_up"]
-    # shared, not copied: common.yaml, and for the goals along the chassis row its terminal weight
-    shared = [LAUNCH_DIR / "scenarios" / "chassis_row.yaml"] if scenario_id in (3, 4, 5, 6) else []
-    assert plan.files == [LAUNCH_DIR / "common.yaml", *shared, scenario_file(scenario_id)]
+    assert plan.files == [LAUNCH_DIR / "common.yaml", scenario_file(scenario_id)]   # shared, not copied
     plant = next(n for n in plan.nodes if n.kind == "plant")
     assert plant.params["stop_after_s"] == 180.0
 
@@ -123,8 +121,6 @@ def test_the_plant_follows_the_nmpc_settings_written_once_in_common(tmp_path):
         text = text.replace(line, f"{anchor} {new}")
     (tmp_path / "common.yaml").write_text(text)
     (tmp_path / "s.yaml").write_text((scenario_file(4)).read_text())
-    (tmp_path / "scenarios").mkdir()  # scenario 4 also includes the chassis row's terminal weight
-    (tmp_path / "scenarios" / "chassis_row.yaml").write_text((LAUNCH_DIR / "scenarios" / "chassis_row.yaml").read_text())
     plan = load_launch_file(tmp_path / "s.yaml")
     params = {n.kind: n.params for n in plan.nodes}
     assert params["planner"]["nmpc"]["tau_s"] == params["plant"]["tau_s"] == 0.3

@@ -308,9 +308,7 @@ class GoalRun:
 def goal_sets(goal, variant: str) -> list[str]:
     """The ``--set`` items that give a run its goal (and its variant)."""
     sets = [f"nodes.planner.params.goal.p_world_m={json.dumps([float(v) for v in goal.p_world_m])}",
-            f"nodes.planner.params.goal.zyx_rad={json.dumps([float(v) for v in goal.zyx_rad])}",
-            # the terminal weight scenario_3..6.yaml include for Table 1's own goals (the chassis row), not these
-            "nodes.planner.params.nmpc.S_p_collision=null"]
+            f"nodes.planner.params.goal.zyx_rad={json.dumps([float(v) for v in goal.zyx_rad])}"]
     if variant != "paper":
         from mmpc.model.scenarios import scenario_file as table_file
 
