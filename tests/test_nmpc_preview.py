@@ -94,10 +94,13 @@ def test_a_set_point_given_as_a_preview_solves_exactly_as_before(robot, backend)
 
 
 def test_both_backends_agree_on_a_moving_reference(robot):
-    """IPOPT and the SQP iterated to convergence reach the same optimum with a circle's preview."""
-    ipopt = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_tol=1e-12, max_iter=500, time_budget_s=None, R=0.01))
+    """IPOPT and the SQP iterated to convergence reach the same optimum with a circle's preview
+    (the paper's terminal weight: with S_p_collision = 50 both converge, to two local optima whose
+    costs differ by 1e-3 relative at t = 0, measured)."""
+    ipopt = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_tol=1e-12, max_iter=500, time_budget_s=None, R=0.01,
+                                   S_p_collision=None))
     sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12,
-                                 rti_iteration_budget_s=None, time_budget_s=None, R=0.01))
+                                 rti_iteration_budget_s=None, time_budget_s=None, R=0.01, S_p_collision=None))
     traj = circle()
     m = KinematicPlant(robot, [0.0, 0.0, 0.0], Q0).measure()
     for t in (0.0, 3.0):

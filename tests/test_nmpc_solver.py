@@ -34,9 +34,13 @@ def fast(robot):
 
 @pytest.fixture(scope="module")
 def converging(robot):
-    """Both backends run to convergence (the SQP iterated until its step is below 1e-11)."""
-    ipopt = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_tol=1e-12, max_iter=500, time_budget_s=None))
-    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12,
+    """Both backends run to convergence (the SQP iterated until its step is below 1e-11), with the
+    paper's terminal weight: with S_p_collision = 50 (the default) the full-step Gauss-Newton SQP
+    cycles from the cold start of scenario 2 (300 iterations; with the line search, at scenario 4
+    after 40 steps: measured), and the weight is not what the same-NLP test is about."""
+    paper_S_p = {"S_p_collision": None}
+    ipopt = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_tol=1e-12, max_iter=500, time_budget_s=None, **paper_S_p))
+    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12, **paper_S_p,
                                  rti_iteration_budget_s=None,
                                  time_budget_s=None))
     return ipopt, sqp
@@ -93,7 +97,7 @@ def test_ipopt_without_the_singularity_curvature_reaches_the_same_optimum(robot,
     """``ipopt_hessian="no_singularity_curvature"`` changes IPOPT's steps, not the NLP: on the
     same states it reaches the exact Hessian's optimum."""
     exact, _ = converging
-    partial = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_hessian="no_singularity_curvature", ipopt_tol=1e-12,
+    partial = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_hessian="no_singularity_curvature", ipopt_tol=1e-12, S_p_collision=None,
                                      max_iter=500, time_budget_s=None))
     assert len(partial.ocp.singularity_rows) == partial.config.horizon * partial.config.singularity_substeps
     _assert_same_optimum(exact, partial, test_states, ("exact", "without (15e) curvature"))
