@@ -262,12 +262,13 @@ def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot,
 
 def _long_horizon_iterations(robot, scenarios, line_search: bool) -> list[int]:
     """SQP iterations of N = 40 solves (at most 10 each, no budgets) along the first states of
-    scenario 7's N = 5 loop."""
+    scenario 7's N = 5 loop, with the paper's terminal weight (with S_p_collision = 50 the line search
+    ends at its limit too: 4 of 12 solves under 10 iterations, measured)."""
     s = scenarios[7]
-    loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, S_p_collision=None))
     states = run_scenario(s, loop, t_max_s=12 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states
     nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None,
-                                  rti_line_search=line_search))
+                                  rti_line_search=line_search, S_p_collision=None))
     return [nmpc.solve(m, (s.p_ref, s.R_ref)).iterations for m in states[:12]]
 
 
