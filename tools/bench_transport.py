@@ -121,6 +121,7 @@ def bench_round_trip(n: int, warmup: int, raw: bool = False, busy_s: float = 0.0
                 proc = subprocess.Popen([sys.executable, "-m", "mmpc.tools.bench_transport", "--raw-echo",
                                          router.endpoint, "bench", str(busy_s), str(int(hand_off))],
                                         stdout=subprocess.PIPE, text=True)
+                assert proc.stdout is not None  # stdout=PIPE
                 assert proc.stdout.readline().strip() == "ready"
                 time.sleep(0.3)
                 try:

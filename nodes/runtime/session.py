@@ -17,7 +17,7 @@ import json
 import os
 import time
 from dataclasses import dataclass, replace
-from typing import Callable, Literal
+from typing import Callable, Literal, Mapping, overload
 
 import zenoh
 
@@ -38,21 +38,21 @@ class ZenohParams:
     config_file: str | None = None  # a zenoh JSON5 config used as the base
     open_timeout_s: float = 10.0  # keep trying to reach the router this long at start
 
-    def with_env(self, env: dict[str, str] | None = None) -> "ZenohParams":
+    def with_env(self, env: Mapping[str, str] | None = None) -> "ZenohParams":
         """These params with the MMPC_ZENOH_* environment variables applied on top."""
-        env = os.environ if env is None else env
+        values: Mapping[str, str] = os.environ if env is None else env
         out = replace(self)
-        if env.get(ENV_CONFIG):
-            out.config_file = env[ENV_CONFIG]
-        if env.get(ENV_MODE):
-            mode = env[ENV_MODE].strip()
+        if values.get(ENV_CONFIG):
+            out.config_file = values[ENV_CONFIG]
+        if values.get(ENV_MODE):
+            mode = values[ENV_MODE].strip()
             if mode not in ("client", "peer", "router"):
                 raise ConfigError(f"{ENV_MODE}='{mode}': expected one of 'client', 'peer', 'router'")
             out.mode = mode  # type: ignore[assignment]
-        if env.get(ENV_CONNECT):
-            out.connect = _endpoints(env[ENV_CONNECT])
-        if ENV_LISTEN in env:
-            out.listen = _endpoints(env[ENV_LISTEN])
+        if values.get(ENV_CONNECT):
+            out.connect = _endpoints(values[ENV_CONNECT])
+        if ENV_LISTEN in values:
+            out.listen = _endpoints(values[ENV_LISTEN])
         return out
 
 
@@ -67,7 +67,7 @@ def zenoh_config(params: ZenohParams, *, default_mode: str = "client") -> zenoh.
             conf = zenoh.Config.from_file(params.config_file)
         except Exception as exc:
             raise ConfigError(f"{params.config_file}: invalid zenoh config: {_first_line(exc)}") from None
-        mode = params.mode
+        mode: str | None = params.mode
     else:
         conf = zenoh.Config()
         mode = params.mode or default_mode
@@ -98,11 +98,20 @@ def _first_line(exc: BaseException) -> str:
     return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
 
 
+@overload
+def open_session(params: ZenohParams, *, default_mode: str = "client") -> zenoh.Session: ...
+
+
+@overload
+def open_session(params: ZenohParams, *, default_mode: str = "client",
+                 should_stop: Callable[[], bool]) -> zenoh.Session | None: ...
+
+
 def open_session(params: ZenohParams, *, default_mode: str = "client",
                  should_stop: Callable[[], bool] = lambda: False) -> zenoh.Session | None:
     """Open a session, retrying for ``params.open_timeout_s`` while the router is not reachable.
 
-    Returns None if ``should_stop()`` became true while waiting; raises ConnectionError
+    Returns None if ``should_stop()`` became true while waiting (never without ``should_stop``); raises ConnectionError
     (one line, naming the endpoints) when the time is up.
     """
     conf_params = params

@@ -19,7 +19,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import zenoh
 
@@ -113,8 +113,8 @@ class NodeProcess(_Process):
 
 
 def start_node_process(kind: str, *, endpoint: str, robot: str = topics.DEFAULT_ROBOT, name: str | None = None,
-                       params: dict | None = None, params_files: list[str] = (), timing: str = "realtime",
-                       seed: int = 0, scenario: dict | None = None, extra_args: list[str] = (),
+                       params: dict | None = None, params_files: Sequence[str | Path] = (), timing: str = "realtime",
+                       seed: int = 0, scenario: dict | None = None, extra_args: Sequence[str] = (),
                        log_path: Path | None = None, env: dict | None = None) -> NodeProcess:
     """Start ``mmpc node KIND`` connected to ``endpoint`` (not waiting for it: see ``wait_ready``)."""
     instance = name or kind
@@ -170,6 +170,8 @@ class TestSession:
         if attachment == "auto":
             out.sequence_number += 1
             attachment = codec.Attachment(out.sequence_number, time.time_ns(), out.gid).to_bytes()
+        elif isinstance(attachment, str):
+            raise TypeError(f"publish_raw({topic}): attachment: expected bytes, None or 'auto', got {attachment!r}")
         out.put_raw(payload, encoding=encoding or out.encoding, attachment=attachment)
 
     # -- receiving
