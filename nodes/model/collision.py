@@ -32,7 +32,7 @@ import numpy as np
 
 from mmpc.errors import ModelError
 from mmpc.model.pose import rot_zyx
-from mmpc.model.robot import BASE_FRAME, RobotModel, cached_robot
+from mmpc.model.robot import BASE_FRAME, RobotModel, cached_robot, urdf_attr
 from mmpc.model.symbolic import SymbolicKinematics, symbolic_kinematics
 from mmpc.model.variants import DEFAULT_VARIANT, srdf_path
 
@@ -73,6 +73,11 @@ def _floats(text: str | None, n: int, where: str) -> tuple[float, ...]:
     return v
 
 
+def _float3(text: str | None, where: str) -> tuple[float, float, float]:
+    x, y, z = _floats(text, 3, where)
+    return x, y, z
+
+
 def _rpy_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
     """URDF rpy: R = Rz(yaw) Ry(pitch) Rx(roll)."""
     roll, pitch, yaw = rpy
@@ -84,17 +89,18 @@ def read_primitives(urdf_text: str, where: str = "<urdf>") -> dict[str, list[Pri
     root = ET.fromstring(urdf_text)
     out: dict[str, list[Primitive]] = {}
     for link in root.findall("link"):
-        name = link.get("name")
+        name = urdf_attr(link, "name", f"{where}: link")
         for col in link.findall("collision"):
             origin = col.find("origin")
-            xyz = _floats(origin.get("xyz") if origin is not None else None, 3, f"{where}: {name} collision origin")
-            rpy = _floats(origin.get("rpy") if origin is not None else None, 3, f"{where}: {name} collision origin")
+            xyz = _float3(origin.get("xyz") if origin is not None else None, f"{where}: {name} collision origin")
+            rpy = _float3(origin.get("rpy") if origin is not None else None, f"{where}: {name} collision origin")
             box, cyl = col.find("geometry/box"), col.find("geometry/cylinder")
             if box is not None:
                 prim = Primitive(name, "box", _floats(box.get("size"), 3, f"{where}: {name} box"), xyz, _rpy_matrix(rpy))
             elif cyl is not None:
-                prim = Primitive(name, "cylinder", (float(cyl.get("radius")), float(cyl.get("length"))), xyz,
-                                 _rpy_matrix(rpy))
+                size_m = (float(urdf_attr(cyl, "radius", f"{where}: {name} cylinder")),
+                          float(urdf_attr(cyl, "length", f"{where}: {name} cylinder")))
+                prim = Primitive(name, "cylinder", size_m, xyz, _rpy_matrix(rpy))
             else:
                 raise ModelError(f"{where}: link {name}: only box and cylinder collision shapes are supported")
             out.setdefault(name, []).append(prim)
@@ -104,7 +110,8 @@ def read_primitives(urdf_text: str, where: str = "<urdf>") -> dict[str, list[Pri
 def read_disabled_pairs(srdf_text: str) -> dict[frozenset[str], str]:
     """The SRDF's ``disable_collisions`` pairs, with their reasons."""
     root = ET.fromstring(srdf_text)
-    return {frozenset((d.get("link1"), d.get("link2"))): d.get("reason", "")
+    return {frozenset((urdf_attr(d, "link1", "srdf disable_collisions"), urdf_attr(d, "link2", "srdf disable_collisions"))):
+            d.get("reason", "")
             for d in root.findall("disable_collisions")}
 
 
@@ -122,7 +129,8 @@ def covering_spheres(prim: Primitive, inflation_m: float) -> list[Sphere]:
     else:
         n = math.ceil((length - 2 * h) / (2 * h)) + 1
         offsets = list(np.linspace(-(length / 2 - h), length / 2 - h, n))
-    return [Sphere(prim.link, tuple(float(v) for v in centre + s * axis), float(rho)) for s in offsets]
+    centres = [centre + s * axis for s in offsets]
+    return [Sphere(prim.link, (float(c[0]), float(c[1]), float(c[2])), float(rho)) for c in centres]
 
 
 class CollisionModel:

@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import sys
+from typing import NoReturn
 
 import numpy as np
 
@@ -26,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variant", choices=VARIANTS, default=DEFAULT_VARIANT, help="robot variant (URDF)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
-    def one_line_error(message: str) -> None:  # argparse's default prints the usage first
+    def one_line_error(message: str) -> NoReturn:  # argparse's default prints the usage first
         print(f"{parser.prog}: error: {message}", file=sys.stderr)
         sys.exit(2)
 

@@ -143,9 +143,9 @@ def quat_from_rot(R: np.ndarray) -> np.ndarray:
     else:
         s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
         q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0.0 else q
+    q_xyzw = np.array(q)
+    q_xyzw /= np.linalg.norm(q_xyzw)
+    return -q_xyzw if q_xyzw[3] < 0.0 else q_xyzw
 
 
 def rot_from_quat(q: np.ndarray) -> np.ndarray:

@@ -52,6 +52,14 @@ def _as_vector(values, n: int, what: str) -> np.ndarray:
     return v
 
 
+def urdf_attr(elem: ET.Element | None, attr: str, where: str) -> str:
+    """The attribute ``attr`` of a URDF/SRDF element, else ModelError (a missing element or attribute)."""
+    value = None if elem is None else elem.get(attr)
+    if value is None:
+        raise ModelError(f"{where}: expected an attribute {attr!r}")
+    return value
+
+
 def _floats(text: str | None, n: int, where: str) -> np.ndarray:
     try:
         v = np.array([float(s) for s in (text or "").split()])
@@ -102,39 +110,43 @@ class RobotModel:
             root = ET.fromstring(text)
         except ET.ParseError as exc:
             raise ModelError(f"{where}: not valid XML ({exc})") from exc
-        joints = {j.get("name"): j for j in root.findall("joint")}
-        links = {ln.get("name"): ln for ln in root.findall("link")}
+        joints = {urdf_attr(j, "name", f"{where}: joint"): j for j in root.findall("joint")}
+        links = {urdf_attr(ln, "name", f"{where}: link"): ln for ln in root.findall("link")}
         if BASE_FRAME not in links or EE_FRAME not in links:
             raise ModelError(f"{where}: expected links {BASE_FRAME!r} and {EE_FRAME!r}")
 
         # the arm: revolute joints on the chain base_link -> ee_link, in chain order
-        parent_joint = {j.find("child").get("link"): j for j in joints.values()}
-        chain, link = [], EE_FRAME
+        parent_joint = {urdf_attr(j.find("child"), "link", f"{where}: joint {n} <child>"): j for n, j in joints.items()}
+        chain: list[ET.Element] = []
+        link = EE_FRAME
         while link != BASE_FRAME:
             if link not in parent_joint:
                 raise ModelError(f"{where}: link {link!r} is not connected to {BASE_FRAME!r}")
             j = parent_joint[link]
             chain.append(j)
-            link = j.find("parent").get("link")
-        arm = tuple(j.get("name") for j in reversed(chain) if j.get("type") == "revolute")
+            link = urdf_attr(j.find("parent"), "link", f"{where}: joint {j.get('name')} <parent>")
+        arm = tuple(urdf_attr(j, "name", f"{where}: joint") for j in reversed(chain) if j.get("type") == "revolute")
         if len(arm) != 7:
             raise ModelError(f"{where}: expected 7 revolute joints from {BASE_FRAME} to {EE_FRAME}, found {len(arm)}")
 
         # the wheels: wheel_<name>_joint in WHEEL_ORDER (the rows of H, eq. 2)
         wheels = tuple(f"wheel_{name}_joint" for name in WHEEL_ORDER)
-        xy, radii = [], []
+        origins: list[np.ndarray] = []
+        radii: list[float] = []
         for name in wheels:
-            j = joints.get(name)
-            if j is None or j.get("type") != "continuous" or j.find("parent").get("link") != BASE_FRAME:
+            wheel = joints.get(name)
+            parent = wheel.find("parent") if wheel is not None else None
+            if wheel is None or wheel.get("type") != "continuous" or parent is None or parent.get("link") != BASE_FRAME:
                 raise ModelError(f"{where}: expected a continuous joint {name!r} on {BASE_FRAME}")
-            origin = j.find("origin")
+            origin = wheel.find("origin")
             xyz = _floats(origin.get("xyz") if origin is not None else "0 0 0", 3, f"{where}: joint {name} origin")
-            xy.append(xyz)
-            cyl = links[j.find("child").get("link")].find("collision/geometry/cylinder")
+            origins.append(xyz)
+            child = urdf_attr(wheel.find("child"), "link", f"{where}: joint {name} <child>")
+            cyl = links[child].find("collision/geometry/cylinder") if child in links else None
             if cyl is None:
                 raise ModelError(f"{where}: wheel link of {name!r} needs a collision cylinder (its radius is the wheel's)")
-            radii.append(float(cyl.get("radius")))
-        xy = np.array(xy)
+            radii.append(float(urdf_attr(cyl, "radius", f"{where}: wheel link of {name!r} <cylinder>")))
+        xy = np.array(origins)
         l_m, w_m, r_m = float(np.mean(np.abs(xy[:, 0]))), float(np.mean(np.abs(xy[:, 1]))), float(radii[0])
         expected_signs = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]])  # WHEEL_ORDER
         if (not np.allclose(np.abs(xy[:, :2]), [l_m, w_m], atol=1e-9) or not np.allclose(radii, r_m)
@@ -217,7 +229,8 @@ class RobotModel:
     def link_parents(self) -> dict[str, str]:
         """link -> parent link, from the URDF (for /tf trees)."""
         root = ET.fromstring(self.urdf_text)
-        return {j.find("child").get("link"): j.find("parent").get("link") for j in root.findall("joint")}
+        return {urdf_attr(j.find("child"), "link", "urdf joint <child>"): urdf_attr(j.find("parent"), "link", "urdf joint <parent>")
+                for j in root.findall("joint")}
 
     def mount_transform(self) -> tuple[np.ndarray, np.ndarray]:
         """(p, R) of wam_base in base_link, from the URDF."""
