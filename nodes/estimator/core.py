@@ -25,6 +25,7 @@ import math
 from typing import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from mmpc.estimator.ekf import BasePoseEKF, FixDecision
 from mmpc.estimator.odometry import WheelOdometry
@@ -117,8 +118,8 @@ class Estimator:
         self.max_lead_ns: int | None = None  # largest stamp - received_ns of an accepted joint state
 
     # ---------------------------------------------------------------- joint states
-    def on_joint_state(self, stamp_ns: int, names: Sequence[str], position: Sequence[float],
-                       velocity: Sequence[float], received_ns: int | None = None,
+    def on_joint_state(self, stamp_ns: int, names: Sequence[str], position: npt.ArrayLike,
+                       velocity: npt.ArrayLike, received_ns: int | None = None,
                        source: object = None) -> EstimatorSnapshot | None:
         """Validate, predict the base pose with the wheel odometry, run FK.
 
@@ -131,18 +132,23 @@ class Estimator:
         stamp_ns = int(stamp_ns)
         idx = self._joint_index(tuple(names))
         if isinstance(idx, str):
-            return self._reject(idx)
+            self._reject(idx)
+            return None
         pos = np.asarray(position, dtype=float).reshape(-1)
         vel = np.asarray(velocity, dtype=float).reshape(-1)
         if pos.size != len(names) or vel.size != len(names):
-            return self._reject(Rejection.LENGTHS)
+            self._reject(Rejection.LENGTHS)
+            return None
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
-            return self._reject(Rejection.NON_FINITE)
+            self._reject(Rejection.NON_FINITE)
+            return None
         if received_ns is not None and stamp_ns - int(received_ns) > self._max_future_ns:
-            return self._reject(Rejection.FUTURE)
+            self._reject(Rejection.FUTURE)
+            return None
         if self._last_js_ns is not None and stamp_ns <= self._last_js_ns:
             if not self._time_base_jumped(stamp_ns, source):
-                return self._reject(Rejection.STAMP)
+                self._reject(Rejection.STAMP)
+                return None
             self._restart(f"joint_states stamped {(self._last_js_ns - stamp_ns) / NS_PER_S:.3f} s before the "
                           f"newest accepted one, {self.params.reset_after_backwards} in a row: new time base")
         self._behind = None
@@ -288,10 +294,11 @@ class Estimator:
     def _update_stale(self, now_ns: int) -> None:
         p = self.params
         reasons = []
-        if self._last_js_ns is None:
+        js_received_ns = self._last_js_received_ns  # set with _last_js_ns
+        if self._last_js_ns is None or js_received_ns is None:
             reasons.append("no joint state yet")
-        elif (now_ns - self._last_js_received_ns) / NS_PER_S > p.joint_states_timeout_s:
-            reasons.append(f"joint_states silent for {(now_ns - self._last_js_received_ns) / NS_PER_S:.2f} s "
+        elif (now_ns - js_received_ns) / NS_PER_S > p.joint_states_timeout_s:
+            reasons.append(f"joint_states silent for {(now_ns - js_received_ns) / NS_PER_S:.2f} s "
                            f"(> {p.joint_states_timeout_s} s)")
         if self._last_fix_ns is None:
             reasons.append("no pose fix yet")
@@ -319,7 +326,6 @@ class Estimator:
 
     def _reject(self, reason: str) -> None:
         self.rejections[reason] += 1
-        return None
 
     def rejected_total(self) -> int:
         """Every input dropped so far (joint states, fixes, gated fixes)."""

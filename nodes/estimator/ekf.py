@@ -152,8 +152,9 @@ class BasePoseEKF:
         """(pose, covariance) at ``stamp_ns``, or None before the first fix."""
         if not self.initialized:
             return None
-        ev = self._events[-1]
-        return ev.x.copy(), ev.P.copy()
+        x, P = self._events[-1].x, self._events[-1].P
+        assert x is not None and P is not None  # x and P are set together
+        return x.copy(), P.copy()
 
     # ---------------------------------------------------------------- inputs
     def predict(self, stamp_ns: int, u: np.ndarray, Sigma_u: np.ndarray) -> None:
@@ -200,6 +201,7 @@ class BasePoseEKF:
             self._pending.append(fix)
             return FixDecision.PENDING, float("nan")
         self._replay(self._insert(fix))
+        assert fix.decision is not None  # _replay fused it
         return fix.decision, fix.d2
 
     # ---------------------------------------------------------------- the filter
@@ -221,9 +223,11 @@ class BasePoseEKF:
                 if ev.gap:
                     x = P = None                      # unknown motion: wait for the next fix
                 elif x is not None:
+                    assert P is not None  # x and P are set together
                     x, P = predict_pose(x, P, ev.u, ev.Sigma_u, (ev.stamp_ns - t_ns) * NS, self.Q_slip_per_s)
             else:
                 if x is not None and ev.stamp_ns > t_ns:
+                    assert P is not None  # x and P are set together
                     nxt = self._next_odom(j)          # its twist holds over the split interval
                     x, P = predict_pose(x, P, nxt.u, nxt.Sigma_u, (ev.stamp_ns - t_ns) * NS, self.Q_slip_per_s)
                 x, P = self._fuse(ev, x, P)
@@ -236,7 +240,8 @@ class BasePoseEKF:
                 return ev
         raise AssertionError("a fix is fused only once odometry has passed it")
 
-    def _fuse(self, fix: _Fix, x: np.ndarray | None, P: np.ndarray | None):
+    def _fuse(self, fix: _Fix, x: np.ndarray | None,
+              P: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
         if fix.decision == FixDecision.INIT and x is not None:
             # it initialised the filter, but an earlier fix has since arrived: gate it anew
             self.counts[FixDecision.INIT] -= 1
@@ -248,6 +253,7 @@ class BasePoseEKF:
             return fix.z.copy(), fix.R.copy()
         if fix.decision == FixDecision.REJECTED or x is None:
             return x, P
+        assert P is not None  # x and P are set together
         nu = fix.z - x
         nu[2] = wrap_angle(nu[2])
         S = P + fix.R
@@ -262,6 +268,7 @@ class BasePoseEKF:
         if x is None:
             self._consecutive_rejections = 0
             return FixDecision.INIT
+        assert P is not None  # x and P are set together
         nu = fix.z - x
         nu[2] = wrap_angle(nu[2])
         fix.d2 = float(nu @ np.linalg.solve(P + fix.R, nu))
@@ -277,6 +284,7 @@ class BasePoseEKF:
 
     def _prune(self) -> None:
         """Forget events older than the history (keeping the state before the oldest kept)."""
+        assert self._last_odom_ns is not None  # called after predict
         horizon_ns = self._last_odom_ns - self._history_ns
         n_old = bisect.bisect_left(self._keys, (horizon_ns, -1))
         n_old = min(n_old, len(self._events) - 1)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mmpc.estimator.core import EstimatorSnapshot
-from mmpc.model.robot import RobotModel
+from mmpc.model.robot import RobotModel, urdf_attr
 from mmpc.msgs import codec
 from mmpc.msgs.convert import BASE_FRAME, EE_FRAME, ODOM_FRAME, WORLD_FRAME, pose, quaternion, vector3
 
@@ -96,7 +96,10 @@ class JointTree:
     def __init__(self, model: RobotModel) -> None:
         self.model = model
         root = ET.fromstring(model.urdf_text)
-        self.joints = tuple(_Joint(j.get("name"), j.get("type"), j.find("parent").get("link"), j.find("child").get("link"))
+        where = f"{model.urdf_path}: joint"
+        self.joints = tuple(_Joint(urdf_attr(j, "name", where), urdf_attr(j, "type", where),
+                                   urdf_attr(j.find("parent"), "link", f"{where} <parent>"),
+                                   urdf_attr(j.find("child"), "link", f"{where} <child>"))
                             for j in root.findall("joint"))
         self.movable = tuple(j for j in self.joints if j.type != "fixed")
         self.fixed = tuple(j for j in self.joints if j.type == "fixed")

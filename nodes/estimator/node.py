@@ -99,7 +99,7 @@ class EstimatorNode(Node):
 
     def _fuse_fixes_published_before(self, source_timestamp_ns: int) -> None:
         self._pending_fixes.extend(self.fixes.drain())
-        keep = collections.deque(maxlen=_MAX_PENDING_FIXES)
+        keep: collections.deque[Received] = collections.deque(maxlen=_MAX_PENDING_FIXES)
         for fx in self._pending_fixes:
             if fx.source_timestamp_ns <= source_timestamp_ns:
                 self.core.on_fix(**messages.fix_fields(fx.msg), now_ns=self.now_ns())
