@@ -118,12 +118,14 @@ class LoggerNode(Node):
         self._last_lost = 0
         self._last_stray = 0
         self.skipped_non_put = 0
+        session = self._session()
         prefix = self.layout.prefix()
-        self._sub = self.session.declare_subscriber(prefix, zenoh.handlers.FifoChannel(p.depth))
-        self._more_subs = [self.session.declare_subscriber(topics.robot_prefix(r), zenoh.handlers.FifoChannel(p.depth))
+        self._sub = session.declare_subscriber(prefix, zenoh.handlers.FifoChannel(p.depth))
+        self._more_subs = [session.declare_subscriber(topics.robot_prefix(r), zenoh.handlers.FifoChannel(p.depth))
                            for r in robots if r != self.robot]  # the other robots of the file
-        self._more_latched = [self.session.get(topics.robot_prefix(r), zenoh.handlers.FifoChannel(256), timeout=5.0)
-                              for r in robots if r != self.robot]
+        self._more_latched: list[zenoh.handlers.Handler[zenoh.Reply] | None] = [
+            session.get(topics.robot_prefix(r), zenoh.handlers.FifoChannel(256), timeout=5.0)
+            for r in robots if r != self.robot]
         self._latched = None
         self._latched_keys = {topics.key(t.name, r) for t in topics.TOPICS.values() if t.latched for r in robots} | \
             {self.layout.key(t) for t in topics.TOPICS.values() if t.latched}
@@ -133,11 +135,11 @@ class LoggerNode(Node):
                 self.declare_ros_subscription(t.name)
                 if t.latched:
                     self._history.append(zenoh.ext.declare_advanced_subscriber(
-                        self.session, self.layout.key(t), zenoh.handlers.FifoChannel(64),
+                        session, self.layout.key(t), zenoh.handlers.FifoChannel(64),
                         history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
                         subscriber_detection=True))
         else:
-            self._latched = self.session.get(prefix, zenoh.handlers.FifoChannel(256), timeout=5.0)
+            self._latched = session.get(prefix, zenoh.handlers.FifoChannel(256), timeout=5.0)
         self.every(self.ctx.diagnostics_period_s, self._report, wall=True)
 
     def on_start(self) -> None:

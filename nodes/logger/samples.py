@@ -183,17 +183,18 @@ def read_samples(path: str | PathLike, topics: Collection[str] | None = None) ->
         for schema, channel, message in reader.iter_messages(log_time_order=not ours):
             legacy = META_GID in channel.metadata  # one channel per stream, described by itself
             index = 0 if legacy else message.sequence >> SEQUENCE_LOW_BITS
-            mapping = cache.get((channel.id, index), False)
-            if mapping is False:
+            key = (channel.id, index)
+            if key not in cache:
                 if legacy:
                     md, low_bits = dict(channel.metadata), _LEGACY_LOW_BITS
                 else:
-                    md, low_bits = streams.get((channel.topic, index)), SEQUENCE_LOW_BITS
-                    if md is None:
+                    found, low_bits = streams.get((channel.topic, index)), SEQUENCE_LOW_BITS
+                    if found is None:
                         raise MessageError(f"{path}: channel {channel.topic}: no {META_STREAM} record for stream {index}")
+                    md = found
                 keep = wanted is None or channel.topic in wanted or md.get(META_KEY) in wanted
-                mapping = cache[(channel.id, index)] = StreamMapping.of(
-                    channel.topic, md, schema.name if schema else "", low_bits) if keep else None
+                cache[key] = StreamMapping.of(channel.topic, md, schema.name if schema else "", low_bits) if keep else None
+            mapping = cache[key]
             if mapping is not None:
                 low = message.sequence if mapping.low_bits == _LEGACY_LOW_BITS else message.sequence & _LOW_MASK
                 yield mapping.sample(message.log_time, message.publish_time, low, message.data)

@@ -82,7 +82,7 @@ class PlantNode(Node):
         if self.lockstep and p.lockstep_wait_for:
             import zenoh
 
-            self._liveliness = self.session.liveliness().declare_subscriber(
+            self._liveliness = self._session().liveliness().declare_subscriber(
                 topics.node_token_key("*", self.robot), zenoh.handlers.FifoChannel(256), history=True)
         self.stats = LoopStats()
         # realtime: wall time from a joint state's stamp to the arrival of the command answering

@@ -345,7 +345,7 @@ class Node:
         self.clock = self.make_clock()
         self.setup()
         self.on_start()
-        token = self.session.liveliness().declare_token(topics.node_token_key(self.name, self.robot))
+        token = self._session().liveliness().declare_token(topics.node_token_key(self.name, self.robot))
         self._phase = "loop"
         if self._stop:  # a signal arrived during setup's last bytecodes
             return self._finish(token)

@@ -65,16 +65,16 @@ class ViewerNode(Node):
                                             context=self._context, server_listener=_Listener(self),
                                             supported_encodings=[CDR])
         prefix = self.layout.prefix()
-        self._sub = self.session.declare_subscriber(prefix, zenoh.handlers.RingChannel(p.depth))
+        self._sub = self._session().declare_subscriber(prefix, zenoh.handlers.RingChannel(p.depth))
         self._latched = None  # mmpc wire: the replies of one get
         self._history: list = []  # ros2 wire: one AdvancedSubscriber a latched topic
         if self.layout.is_ros2:
             self._history = [zenoh.ext.declare_advanced_subscriber(
-                self.session, self.layout.key(t), zenoh.handlers.FifoChannel(16),
+                self._session(), self.layout.key(t), zenoh.handlers.FifoChannel(16),
                 history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1), subscriber_detection=True)
                 for t in topics.TOPICS.values() if t.latched]
         else:
-            self._latched = self.session.get(prefix, zenoh.handlers.FifoChannel(64), timeout=5.0)
+            self._latched = self._session().get(prefix, zenoh.handlers.FifoChannel(64), timeout=5.0)
         self.every(self.ctx.diagnostics_period_s, self._report, wall=True)
 
     def on_start(self) -> None:
