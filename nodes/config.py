@@ -18,13 +18,16 @@ import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, TypeVar, get_args, get_origin
+from typing import TYPE_CHECKING, Any, Literal, Sequence, TypeVar, get_args, get_origin, overload
 
 import yaml
 
 from mmpc.errors import ConfigError
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 _MISSING = dataclasses.MISSING
 
 
@@ -83,7 +86,7 @@ def deep_merge(base: Mapping, override: Mapping) -> dict:
 
 
 # --------------------------------------------------------------------------- typed loading
-def load(cls: type[T], layers: list[tuple[str, Mapping]] = ()) -> T:
+def load(cls: type[T], layers: Sequence[tuple[str, Mapping]] = ()) -> T:
     """An instance of dataclass ``cls``: defaults, then each ``(source, mapping)`` layer on top.
 
     Each layer is checked on its own (unknown keys and wrong types name that layer's source);
@@ -94,6 +97,14 @@ def load(cls: type[T], layers: list[tuple[str, Mapping]] = ()) -> T:
         from_dict(cls, data, source=source, partial=True)
         merged = deep_merge(merged, data)
     return from_dict(cls, merged, source=layers[-1][0] if layers else cls.__name__)
+
+
+@overload
+def from_dict(cls: type[T], data: Any, *, source: str, prefix: str = "", partial: Literal[False] = False) -> T: ...
+
+
+@overload
+def from_dict(cls: type[T], data: Any, *, source: str, prefix: str = "", partial: bool) -> T | None: ...
 
 
 def from_dict(cls: type[T], data: Any, *, source: str, prefix: str = "", partial: bool = False) -> T | None:
@@ -133,7 +144,7 @@ def convert(value: Any, tp: Any, *, source: str, key: str, partial: bool = False
     origin, args = get_origin(tp), get_args(tp)
     if tp is Any:
         return value
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return from_dict(tp, value, source=source, prefix=f"{key}.", partial=partial)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
@@ -225,7 +236,7 @@ def type_name(tp: Any) -> str:
         return f"list of {type_name(args[0])}"
     if origin is dict and args:
         return f"mapping of {type_name(args[1])}"
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return f"a mapping ({tp.__name__})"
     return getattr(tp, "__name__", str(tp))
 

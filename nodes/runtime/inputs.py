@@ -135,7 +135,7 @@ class TopicChecker:
             return self._reject("non_finite", f"{bad}")
         data_stamp = codec.stamp_ns_of(msg)
         stamp = att.source_timestamp_ns if data_stamp is None else data_stamp
-        if self._now_ns is not None and data_stamp is not None:
+        if self._now_ns is not None and self._max_future_ns is not None and data_stamp is not None:  # both or neither
             now = self._now_ns()
             if now is not None and data_stamp - now > self._max_future_ns:
                 return self._reject("stamp_future", f"stamp {data_stamp} ns is {(data_stamp - now) * 1e-9:.3f} s ahead "

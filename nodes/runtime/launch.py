@@ -25,6 +25,8 @@ import sys
 import threading
 import time
 
+from typing import TYPE_CHECKING
+
 from mmpc import config
 from mmpc.errors import ConfigError
 from mmpc.msgs import topics
@@ -32,6 +34,9 @@ from mmpc.runtime import registry
 from mmpc.runtime.launch_file import LaunchPlan, load_launch_file, start_order
 from mmpc.runtime.supervisor import ChildSpec, Supervisor, describe_exit
 from mmpc.runtime.processes import mmpc_command, node_command, wait_for_port
+
+if TYPE_CHECKING:
+    import zenoh
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -113,7 +118,7 @@ class Launcher:
         self.exit_code = 0
         self._signals = 0
         self._hurry = threading.Event()
-        self.session = None
+        self.session: zenoh.Session | None = None
 
     # ---------------------------------------------------------------- signals
     def _on_signal(self, signum, frame) -> None:
@@ -140,7 +145,7 @@ class Launcher:
             self.sup.start("router")
             host, port = _host_port(endpoint)
             if port is not None and not wait_for_port(host, port, spec.router.ready_timeout_s,
-                                                      lambda: self.sup.children["router"].popen.poll() is None):
+                                                      lambda: self.sup.children["router"].process.poll() is None):
                 self.log(f"the router did not come up on {endpoint}")
                 self.sup.stop(["router"])
                 return 1
@@ -182,10 +187,10 @@ class Launcher:
 
         spec = self.plan.spec
         robots = self.plan.robots  # one for most graphs; several robots: each its own keys
-        events = {r: Inbox(self.session, "events", r, depth=256, layout=Layout(spec.wire, r, spec.ros_domain_id))
+        events: dict[str, Inbox] = {r: Inbox(self.session, "events", r, depth=256, layout=Layout(spec.wire, r, spec.ros_domain_id))
                   for r in robots} if (self.session and self.plan.stop_events) else {}
         stopped: dict[str, str] = {}  # robot -> the stop event it published (several robots: every one must)
-        tokens = []
+        tokens: list[zenoh.Subscriber] = []
         alive: set[str] = set()
         if self.session is not None:
             tokens = [self.session.liveliness().declare_subscriber(topics.node_token_key("*", r),

@@ -262,10 +262,11 @@ SHARED_SETTINGS: tuple[tuple[tuple[str, str], tuple[str, str]], ...] = (
 )
 
 
-def _get(params: dict, path: str):
+def _get(params: dict, path: str) -> Any:
+    value: Any = params
     for k in path.split("."):
-        params = params.get(k) if isinstance(params, dict) else None
-    return params
+        value = value.get(k) if isinstance(value, dict) else None
+    return value
 
 
 def check_shared_settings(plan: LaunchPlan) -> None:
@@ -354,10 +355,10 @@ def _node_params(name: str, kind: str, entry: NodeEntry, layers: list[tuple[Path
         if isinstance(node.get("params"), dict):
             param_layers.append((str(source), node["params"], prefix))
     merged: dict = {}
-    for source, data, pre in param_layers:
-        config.from_dict(cls, data, source=source, prefix=pre, partial=True)
+    for layer_source, data, pre in param_layers:
+        config.from_dict(cls, data, source=layer_source, prefix=pre, partial=True)
         if "obstacles" in data:
-            raise ConfigError(f"{source}: key '{pre}obstacles': write obstacles once, in the launch file's "
+            raise ConfigError(f"{layer_source}: key '{pre}obstacles': write obstacles once, in the launch file's "
                               "top-level 'obstacles:' section (the launcher hands them to every node that uses them)")
         merged = config.deep_merge(merged, data)
     if any(f.name == "obstacles" for f in dataclasses.fields(cls)):  # one source: the launch file's list
@@ -418,11 +419,11 @@ def resolve_scenario(value: int | dict | None, table: str | None, source: str) -
         if value not in scenarios:
             _fail(source, "scenario", f"one of the ids {sorted(scenarios)} of {table_path}, got {value}")
         s = scenarios[value]
-        out = {"id": value, "robot_variant": s.robot_variant}
+        out: dict[str, Any] = {"id": value, "robot_variant": s.robot_variant}
         for k in _SCENARIO_FIELDS:
             out[k] = [float(x) for x in getattr(s, k)]
         return out
-    out: dict[str, Any] = {"id": None, "robot_variant": value.get("robot_variant")}
+    out = {"id": None, "robot_variant": value.get("robot_variant")}
     for k in value:
         if k not in _SCENARIO_FIELDS and k not in ("robot_variant", "start_from"):
             raise ConfigError(f"{source}: unknown key 'scenario.{k}' "
@@ -435,6 +436,7 @@ def resolve_scenario(value: int | dict | None, table: str | None, source: str) -
             if k in value:
                 raise ConfigError(f"{source}: key 'scenario.{k}': give either start_from or the start itself, not both")
         stored = resolve_scenario(start_from, table, source)
+        assert stored is not None  # an int resolves to a scenario or raises
         value = {**{k: stored[k] for k in ("initial_base_pose", "initial_q", "initial_ee_pose_zyx")},
                  "robot_variant": stored["robot_variant"], **value}
         out.update(start_from=start_from, robot_variant=value.get("robot_variant"))

@@ -44,9 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--print-params", action="store_true", help="print the resolved parameters and exit")
 
 
-def _json(text: str | None, what: str) -> dict | None:
-    if text is None:
-        return None
+def _json(text: str, what: str) -> dict:
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -75,9 +73,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
     zenoh_params = session_params_from_args(ZenohParams(), connect=args.connect, listen=args.listen,
                                             config_file=args.zenoh_config)
+    scenario = None if args.scenario_json is None else _json(args.scenario_json, "--scenario-json")
     ctx = NodeContext(instance=args.name or spec.kind, kind=spec.kind, robot=args.robot, timing=args.timing,
-                      seed=args.seed, wire=args.wire, domain_id=args.ros_domain_id,
-                      scenario=_json(args.scenario_json, "--scenario-json"), zenoh=zenoh_params)
+                      seed=args.seed, wire=args.wire, domain_id=args.ros_domain_id, scenario=scenario,
+                      zenoh=zenoh_params)
     if args.poll_s is not None:
         ctx.poll_s = args.poll_s
     if args.diagnostics_period_s is not None:

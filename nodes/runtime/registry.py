@@ -6,10 +6,15 @@ node's parameters before it starts anything, without importing the node's heavy 
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from mmpc.errors import ConfigError
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 
 #: Every node publishes these (the runtime's own: ``Node.emit_event``, ``Node.report``).
@@ -87,9 +92,12 @@ def _load(ref: str, kind: str, what: str) -> type:
         raise ConfigError(f"node type '{kind}': {module} has no {name} ({what})") from None
 
 
-def params_class(kind: str) -> type:
+def params_class(kind: str) -> type[DataclassInstance]:
     """The parameter dataclass of node type ``kind``."""
-    return _load(spec(kind).params, kind, "parameter schema")
+    cls = _load(spec(kind).params, kind, "parameter schema")
+    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+        raise ConfigError(f"node type '{kind}': {spec(kind).params} is not a dataclass (parameter schema)")
+    return cls
 
 
 def node_class(kind: str) -> type:

@@ -51,6 +51,13 @@ class Child:
         return self.spec.name
 
     @property
+    def process(self) -> subprocess.Popen:
+        """The process of the current (or last) run; RuntimeError if never started."""
+        if self.popen is None:
+            raise RuntimeError(f"child '{self.name}' was never started")
+        return self.popen
+
+    @property
     def stopped_by_request(self) -> bool:
         """Died from the orderly stop signal the supervisor sent (a clean end)."""
         return self.stop_signal is not None and self.returncode == -self.stop_signal and not self.killed
@@ -63,7 +70,7 @@ class Child:
 
     def describe(self) -> str:
         """How it ended, e.g. ``exited with code 0``, ``stopped by SIGINT``, ``killed by SIGSEGV``."""
-        if self.stopped_by_request:
+        if self.stop_signal is not None and self.stopped_by_request:
             return f"stopped by {signal.Signals(self.stop_signal).name}"
         return describe_exit(self.returncode)
 
@@ -124,9 +131,10 @@ class Supervisor:
         now = time.monotonic() if now is None else now
         ended = []
         for child in self.children.values():
-            if child.state == "running" and child.popen.poll() is not None:
-                child.returncode = child.popen.returncode
-                child.reader.join(1.0)
+            if child.state == "running" and child.process.poll() is not None:
+                child.returncode = child.process.returncode
+                if child.reader is not None:
+                    child.reader.join(1.0)
                 policy = child.spec
                 if (restarting and child.returncode != 0 and policy.restart == "on-failure"
                         and child.restarts < policy.max_restarts):
@@ -147,7 +155,7 @@ class Supervisor:
         return ended
 
     def running(self) -> list[Child]:
-        return [c for c in self.children.values() if c.state == "running" and c.popen.poll() is None]
+        return [c for c in self.children.values() if c.state == "running" and c.process.poll() is None]
 
     def stop(self, names: list[str] | None = None, *, sigint_timeout_s: float = 5.0, sigterm_timeout_s: float = 3.0,
              hurry: threading.Event | None = None) -> None:
@@ -160,7 +168,7 @@ class Supervisor:
             if c.state == "backoff":
                 c.state = "exited"
         for sig, timeout in ((signal.SIGINT, sigint_timeout_s), (signal.SIGTERM, sigterm_timeout_s), (signal.SIGKILL, 5.0)):
-            alive = [c for c in targets if c.state == "running" and c.popen.poll() is None]
+            alive = [c for c in targets if c.state == "running" and c.process.poll() is None]
             if not alive:
                 break
             if sig != signal.SIGINT:
@@ -171,21 +179,21 @@ class Supervisor:
                 else:
                     c.stop_signal = sig
                 try:
-                    c.popen.send_signal(sig)
+                    c.process.send_signal(sig)
                 except ProcessLookupError:
                     pass
             deadline = time.monotonic() + timeout
             if hurry is not None:
                 hurry.clear()
-            while time.monotonic() < deadline and any(c.popen.poll() is None for c in alive):
+            while time.monotonic() < deadline and any(c.process.poll() is None for c in alive):
                 if hurry is not None and hurry.wait(0.02):
                     hurry.clear()
                     break
                 time.sleep(0.01 if hurry is None else 0)
         for c in targets:
             if c.state == "running":
-                c.popen.wait()
-                c.returncode = c.popen.returncode
+                c.process.wait()
+                c.returncode = c.process.returncode
                 if c.reader is not None:
                     c.reader.join(1.0)
                 c.state = "exited"

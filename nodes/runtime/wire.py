@@ -73,11 +73,12 @@ class Outbox:
         self.gid = os.urandom(codec.GID_SIZE)
         self.sequence_number = 0  # of the last sample put
         self.last: tuple[bytes, bytes] | None = None  # (payload, attachment) of the last sample
-        qos = dict(congestion_control=_CONGESTION[self.topic.congestion], priority=_PRIORITY[self.topic.priority],
+        qos: dict[str, Any] = dict(congestion_control=_CONGESTION[self.topic.congestion], priority=_PRIORITY[self.topic.priority],
                    express=self.topic.express, reliability=zenoh.Reliability.RELIABLE)
         if self.encoding is not None:
             qos["encoding"] = zenoh.Encoding(self.encoding)
         self._queryable = None
+        self._pub: zenoh.Publisher | zenoh.ext.AdvancedPublisher
         if self.topic.latched and self.layout.is_ros2:  # transient local: the cache answers late joiners
             self._pub = zenoh.ext.declare_advanced_publisher(
                 session, self.key, cache=zenoh.ext.CacheConfig(1), publisher_detection=True,
@@ -168,9 +169,11 @@ class Inbox:
         self.checker = TopicChecker(self.topic.name, self.topic.type, check_stamps=check_stamps,
                                     max_future_s=max_future_s, now_ns=now_ns, typed_key=self.layout.is_ros2)
         self.on_reject = on_reject
-        channel = zenoh.handlers.FifoChannel(depth) if overflow == "block" else zenoh.handlers.RingChannel(depth)
+        channel: zenoh.handlers.FifoChannel[zenoh.Sample] | zenoh.handlers.RingChannel[zenoh.Sample] = (
+            zenoh.handlers.FifoChannel(depth) if overflow == "block" else zenoh.handlers.RingChannel(depth))
         self._replies = None
         self._replies_until = 0.0
+        self._sub: zenoh.Subscriber | zenoh.ext.AdvancedSubscriber
         if self.topic.latched and self.layout.is_ros2:  # transient local: history from each publisher's cache
             self._sub = zenoh.ext.declare_advanced_subscriber(
                 session, self.key, channel, subscriber_detection=True,
@@ -181,7 +184,9 @@ class Inbox:
         self.wake = wake
         self._bell = None
         if wake is not None:  # declared after the channel: zenoh delivers to it first
-            self._bell = session.declare_subscriber(self.key, zenoh.handlers.Callback(lambda _sample: wake.set()))
+            def ring(_sample: zenoh.Sample) -> None:
+                wake.set()
+            self._bell = session.declare_subscriber(self.key, zenoh.handlers.Callback(ring))
         if self.topic.latched and not self.layout.is_ros2:  # ask the publisher for its last sample
             self._replies = session.get(self.key, zenoh.handlers.FifoChannel(16), timeout=5.0)
             self._replies_until = time.monotonic() + 6.0
