@@ -18,7 +18,7 @@ import struct
 from dataclasses import dataclass, fields, is_dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from rosbags.interfaces import Nodetype
@@ -213,16 +213,17 @@ def _find_non_finite(msg: Any, plan: tuple, prefix: str) -> str | None:
 def _float_plan(typename: str) -> tuple:
     """(kind, field, sub-plan) for every field of ``typename`` that can hold a float."""
     plan = []
+    # rosbags types a field as a union that its kind discriminates, which mypy cannot follow: the casts say which
     for name, (kind, detail) in TYPESTORE.fielddefs[typename][1]:
         if kind == Nodetype.BASE:
-            if detail[0].startswith("float"):
+            if cast("tuple[str, int]", detail)[0].startswith("float"):
                 plan.append(("scalar", name, ()))
         elif kind == Nodetype.NAME:
-            sub = _float_plan(detail)
+            sub = _float_plan(cast(str, detail))
             if sub:
                 plan.append(("msg", name, sub))
-        else:
-            (subkind, subdetail), _ = detail
+        else:  # a sequence or an array: ((element kind, element detail), length)
+            (subkind, subdetail), _ = cast("tuple[tuple[Any, Any], int]", detail)
             if subkind == Nodetype.BASE:
                 if subdetail[0].startswith("float"):
                     plan.append(("array", name, ()))

@@ -20,7 +20,7 @@ import numpy as np
 from mmpc.errors import ConfigError, MessageError
 from mmpc.model.frames import INERTIAL_FRAMES, ODOM_FRAME
 from mmpc.model.pose import rot_from_quat
-from mmpc.model.trajectory import Trajectory
+from mmpc.model.trajectory import Interpolation, Trajectory
 from mmpc.msgs import codec, convert
 
 __all__ = ["ACCEPTED_FRAMES", "path_msg", "trajectory_from_path", "poses_from_path"]
@@ -69,7 +69,7 @@ def poses_from_path(msg: Any, topic: str = "trajectory") -> tuple[np.ndarray, np
     return t, P, R
 
 
-def trajectory_from_path(msg: Any, interpolation: str = "cubic", topic: str = "trajectory") -> tuple[Trajectory, int | None]:
+def trajectory_from_path(msg: Any, interpolation: Interpolation = "cubic", topic: str = "trajectory") -> tuple[Trajectory, int | None]:
     """(Trajectory, its t = 0 on the graph's clock, or None for relative stamps starting at 0)."""
     t, P, R = poses_from_path(msg, topic)
     try:
