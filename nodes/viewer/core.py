@@ -45,7 +45,7 @@ class Bridge:
         topic, type_name = kind
         spec = self.specs.get(topic)
         new = spec is None
-        if new:
+        if spec is None:
             if type_name is None or not codec.known(type_name):
                 self._skip(topic, "no_type" if type_name is None else "unknown_type")
                 return None

@@ -16,6 +16,7 @@ Diagnostics ``<instance>: view``: clients, channels, forwarded and skipped sampl
 from __future__ import annotations
 
 import threading
+from typing import TYPE_CHECKING
 
 import zenoh
 import zenoh.ext
@@ -25,6 +26,9 @@ from mmpc.runtime import diagnostics as diag
 from mmpc.runtime.node import Node
 from mmpc.viewer.core import CDR, ROS2MSG, Bridge, ChannelSpec
 from mmpc.viewer.params import ViewerParams
+
+if TYPE_CHECKING:
+    import foxglove  # imported by setup(): the viewer is optional
 
 _PUT = zenoh.SampleKind.PUT
 
@@ -55,14 +59,15 @@ class ViewerNode(Node):
         p: ViewerParams = self.params
         self.bridge = Bridge()
         self._lock = threading.Lock()  # shared with the foxglove listener thread: _resend, subscriptions
-        self._channels: dict[str, object] = {}
+        self._channels: dict[str, foxglove.Channel] = {}
         self._resend: set[str] = set()  # latched topics a client just subscribed to
         self.forwarded = 0
         self.subscriptions = 0
         self._fg = foxglove
         self._context = foxglove.Context()
         self.server = foxglove.start_server(name=f"mmpc {self.robot}", host=p.host, port=p.port,
-                                            context=self._context, server_listener=_Listener(self),
+                                            # foxglove calls only the callbacks a listener has; its Protocol lists all
+                                            context=self._context, server_listener=_Listener(self),  # type: ignore[arg-type]
                                             supported_encodings=[CDR])
         prefix = self.layout.prefix()
         self._sub = self._session().declare_subscriber(prefix, zenoh.handlers.RingChannel(p.depth))
@@ -117,7 +122,7 @@ class ViewerNode(Node):
         channel.log(payload)
         self.forwarded += 1
 
-    def _open(self, spec: ChannelSpec):
+    def _open(self, spec: ChannelSpec) -> foxglove.Channel:
         schema = self._fg.Schema(name=spec.type_name, encoding=ROS2MSG, data=spec.schema.encode())
         channel = self._fg.Channel(spec.topic, schema=schema, message_encoding=CDR, context=self._context)
         with self._lock:
