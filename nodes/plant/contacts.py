@@ -80,6 +80,8 @@ class ContactChecker:
         self._pair_rows = [(row[a], row[b]) for a, b, *_ in self.pairs]
         self._floor_rows = [row[n] for n, _ in self.floor_links]
         self._obstacle_aabb: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self._joints: dict[str, int] = {}  # standalone checkers: joint name -> PyBullet joint index
+        self._owns_client: int | None = None  # standalone checkers: their own PyBullet client
 
     # ------------------------------------------------------------------ set-up
     @classmethod
@@ -146,12 +148,14 @@ class ContactChecker:
 
         ``broad_phase``: skip the pairs whose bounding boxes are farther apart than
         max_distance_m on some axis (their distance is larger still): same result, faster."""
-        bc, body, out = self._bc, self.robot_body, {}
+        bc, body = self._bc, self.robot_body
+        out: dict[str, tuple[float, tuple[float, float, float]]] = {}
 
         def closest(key: str, points) -> None:
             if points:
                 best = min(points, key=lambda p: p[8])
-                out[key] = (float(best[8]), tuple(float(v) for v in best[5]))
+                x, y, z = best[5]
+                out[key] = (float(best[8]), (float(x), float(y), float(z)))
 
         pairs, floor_links, links = self.pairs, self.floor_links, self._links
         near_obstacle = {name: links for name in self.obstacles}
@@ -173,8 +177,11 @@ class ContactChecker:
 
     def contacts(self, tol_m: float = 0.0, broad_phase: bool = True) -> list[Contact]:
         """Every pair overlapping by more than ``tol_m``, deepest first."""
-        found = [Contact(*key.split("/", 1), -d, point)
-                 for key, (d, point) in self.distances(-tol_m, broad_phase).items() if -d > tol_m]
+        found = []
+        for key, (d, point) in self.distances(-tol_m, broad_phase).items():
+            if -d > tol_m:
+                body_a, body_b = key.split("/", 1)
+                found.append(Contact(body_a, body_b, -d, point))
         return sorted(found, key=lambda c: -c.depth_m)
 
 

@@ -66,7 +66,7 @@ class ConstraintMonitor:
     q_lower_rad: np.ndarray
     q_upper_rad: np.ndarray
     qdot_max_rad_s: np.ndarray
-    omega_max_rad_s: np.ndarray
+    omega_max_rad_s: float | np.ndarray  # one bound for the four wheels, or one each
     ee_lower_m: np.ndarray | None
     ee_upper_m: np.ndarray | None
     joint_limit_tol_rad: float
@@ -157,7 +157,7 @@ class ConstraintMonitor:
         tally = self.tallies.setdefault("manipulability", Violation("det"))
         tally.update(eps - det_jjt)
 
-    def _speed_excess(self, speed: np.ndarray, limit: np.ndarray, which: np.ndarray) -> float:
+    def _speed_excess(self, speed: np.ndarray, limit: float | np.ndarray, which: np.ndarray) -> float:
         """Largest |speed| - limit among ``which`` if one of them exceeds (1 + tol) limit, else 0."""
         excess = np.where(which, np.abs(speed) - limit, -np.inf)
         return float(np.max(excess)) if np.any(excess > self.speed_limit_tol * np.broadcast_to(limit, excess.shape)) else 0.0

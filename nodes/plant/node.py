@@ -135,6 +135,7 @@ class PlantNode(Node):
             self.pub_joints.put(wire.joint_state_msg(out.joint_state, e), hand_off=True)  # before physics goes on
         if out.base_truth is not None:
             self.pub_base_truth.put(wire.pose_msg(out.base_truth, e))
+            assert out.ee_truth is not None  # sampled with base_truth
             self.pub_ee_truth.put(wire.pose_msg(out.ee_truth, e))
 
     def receive_commands(self, timeout_s: float):
