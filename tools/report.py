@@ -143,7 +143,8 @@ class Violations:
 def plant_violations(values: dict[str, str]) -> Violations:
     """The plant's cumulative ``violation.<name>.<what>`` values and its ``"a/b"`` contact
     pairs (worst depth, mm), from one constraints status."""
-    detail, contacts = {}, {}
+    detail: dict[str, float] = {}
+    contacts: dict[str, float] = {}
     for k, v in values.items():
         if k.startswith("violation.") or "/" in k:
             try:
@@ -210,6 +211,12 @@ def robots_in(path: str | Path) -> list[str]:
         except Exception:  # noqa: BLE001 - load_run says what is wrong with the file
             return []
     return []
+
+
+def robots_or_one(path: str | Path) -> list[str | None]:
+    """``robots_in(path)``, or ``[None]`` for a file of one robot (what ``load_run(..., robot=)`` takes)."""
+    robots: list[str | None] = list(robots_in(path))
+    return robots or [None]
 
 
 def load_run(path: str | Path, name: str | None = None, robot: str | None = None) -> RunLog:
@@ -287,7 +294,8 @@ def load_run(path: str | Path, name: str | None = None, robot: str | None = None
     goal_index = None
     if n_goals:  # what the planner pursued, as it said on goal/active
         reference_source = "goal/active"
-        first = next(g for g in ee_goal if g is not None) if any(g is not None for g in ee_goal) else goal
+        first = next((g for g in ee_goal if g is not None), goal)
+        assert first is not None  # n_goals > 0: a goal/active sample was read
         ref_p = [(g or first)[0] for g in ee_goal]  # samples before the first goal/active: the first goal's
         ref_R = [(g or first)[1] for g in ee_goal]
         goal_index = np.maximum(np.array(goal_idx, dtype=int), 0)
@@ -302,7 +310,7 @@ def load_run(path: str | Path, name: str | None = None, robot: str | None = None
     urdf = (meta.get(META_URDF) or [{}])[0].get("text", "") or urdf_from_topic
     losses = meta.get(META_LOSS) or []
     final = [m for m in losses if m.get("final") == "true"]
-    loss = (final or losses or [None])[-1]
+    loss = (final or losses)[-1] if losses else None
     if plant_status is not None:
         violations = plant_violations(plant_status)
     elif urdf and joints:
@@ -650,7 +658,7 @@ def write_report(paths: list[Path], out: Path, pos_tol_m: float = POS_TOL_M, ori
 
     matplotlib.use("Agg")
     out.mkdir(parents=True, exist_ok=True)
-    runs = [load_run(p, robot=r) for p in paths for r in (robots_in(p) or [None])]  # several robots: one run each
+    runs = [load_run(p, robot=r) for p in paths for r in robots_or_one(p)]  # several robots: one run each
     rows = [summarize(r, pos_tol_m, ori_tol) for r in runs]
     written = [
         plot_paths(runs, out),

@@ -54,6 +54,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Sequence
 
 from mmpc import config
 from mmpc.errors import ConfigError
@@ -263,7 +264,7 @@ def run_one(req: RunRequest, plan: LaunchPlan, sets: list[str], out: Path, pos_t
     if not mcap.is_file():
         result.error, result.stop = f"no log written (see {log})", "interrupted" if interrupted else f"exit {result.exit_code}"
         return [result]
-    robots = report.robots_in(mcap) or [None]
+    robots = report.robots_or_one(mcap)
     results = []
     for robot in robots:  # several robots in the file: one row each, from its own topics
         r = result if robot is None else dataclasses.replace(result, name=f"{req.name} {robot}")
@@ -278,7 +279,7 @@ def run_one(req: RunRequest, plan: LaunchPlan, sets: list[str], out: Path, pos_t
 
 def run_scenarios(requests: list[RunRequest], out: Path, *, mode: str | None = None, seed: int | None = None,
                   time_limit_s: float | None = DEFAULT_TIME_LIMIT_S, wall_limit_s: float | None = None,
-                  extra_sets: list[str] = (), pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL,
+                  extra_sets: Sequence[str] = (), pos_tol_m: float = POS_TOL_M, ori_tol: float = ORI_TOL,
                   figures: bool = True, progress=None) -> list[ScenarioRun]:
     """Validate every request, then run them one after the other; figures and summaries into ``out``.
 
@@ -379,14 +380,14 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
     width = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(_HEAD)]
     fmt = lambda cells: "| " + " | ".join(c.ljust(w) for c, w in zip(cells, width)) + " |"  # noqa: E731
     lines = [fmt(_HEAD), "|" + "|".join("-" * (w + 2) for w in width) + "|", *map(fmt, rows)]
-    done = [r for r in results if r.summary]
+    summaries = [(r.name, r.summary) for r in results if r.summary]
     lines += ["", f"{sum(r.converged for r in results)} of {len(results)} converged: at the end of the run the plant's "
               f"true end-effector error is below {pos_tol_m * 1e3:g} mm and E^theta below {ori_tol:g} (eq. 16); "
               "settling: simulated time after which it stays within both. Solve times: the planner's "
               "solver_stats (the paper: CasADi + IPOPT on a Core i7 2.1 GHz). Violations: the plant's count of "
               "entries into violation of a constraint (joint positions and speeds, wheel speeds, end-effector box, "
               "manipulability, contacts: shown apart, one a pair entering contact), checked on the true state."]
-    lost = [f"{r.name}: {r.summary['messages_lost']}" for r in done if r.summary.get("messages_lost")]
+    lost = [f"{name}: {summary['messages_lost']}" for name, summary in summaries if summary.get("messages_lost")]
     if lost:
         lines.append("Messages lost (logger sequence gaps): " + ", ".join(lost) + ".")
     if any(len((r.summary or {}).get("goals") or []) > 1 for r in results):
@@ -397,7 +398,7 @@ def table_text(results: list[ScenarioRun], pos_tol_m: float = POS_TOL_M, ori_tol
         for g in ((r.summary or {}).get("goals") or [])[:-1]:
             if g["outcome"] in ("stuck", "unreachable"):
                 lines.append(f"{r.name} goal {g['index']}: {g['outcome']}: {g['planner_outcome_detail']}")
-        if r.outcome in ("stuck", "unreachable"):
+        if r.outcome in ("stuck", "unreachable") and r.summary is not None:  # the outcome comes from the summary
             lines.append(f"{r.name}: {r.outcome}: {r.summary['planner_outcome_detail']}")
         if r.error:
             lines.append(f"{r.name}: {r.error}")
