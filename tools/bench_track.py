@@ -21,8 +21,12 @@ import json
 import sys
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mmpc.paths import LAUNCH_DIR
+
+if TYPE_CHECKING:
+    from mmpc.tools import tracking  # imported when run: the command line stays light
 
 __all__ = ["DEFAULT_FILES", "run_track", "table_text"]
 
@@ -32,7 +36,7 @@ MODES = ("lockstep", "realtime")
 
 
 def run_track(files, modes, out: Path, seed: int | None = None, extra_sets=(), progress=sys.stderr,
-              from_logs: bool = False) -> list[tuple[str, str, object]]:
+              from_logs: bool = False) -> list[tuple[str, str, tracking.TrackingSummary | str]]:
     """[(file stem, mode, TrackingSummary or the error text)], preview then no preview for each file and mode
     (``from_logs``: no run, the logs already in ``out`` read again)."""
     from mmpc import config
@@ -41,7 +45,7 @@ def run_track(files, modes, out: Path, seed: int | None = None, extra_sets=(), p
     from mmpc.tools import scenarios, tracking
 
     out.mkdir(parents=True, exist_ok=True)
-    results = []
+    results: list[tuple[str, str, tracking.TrackingSummary | str]] = []
     for f in files:
         f = Path(f)
         for mode in modes:

@@ -161,7 +161,7 @@ def markdown_rows(rows: list[TrackingSummary]) -> list[str]:
     out = []
     for s in rows:
         judged = (f"pass 2..{s.passes} ({s.judged_s:g} s)" if s.passes > 1 else f"whole ({s.judged_s:g} s)")
-        solve = ("n/a" if s.solve_time_mean_s is None
+        solve = ("n/a" if s.solve_time_mean_s is None or s.solve_time_max_s is None  # both or neither
                  else f"{s.solve_time_mean_s * 1e3:.1f} / {s.solve_time_max_s * 1e3:.1f}")
         cells = [s.name, {True: "yes", False: "no", None: "?"}[s.preview], judged,
                  f"{s.rms_position_error_m * 1e3:.2f}", f"{s.max_position_error_m * 1e3:.2f}",
