@@ -36,11 +36,17 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mmpc.errors import ConfigError, MmpcError
 from mmpc.logger.samples import RecordedSample, read_samples
 from mmpc.msgs import ros2, topics
 from mmpc.msgs.layout import Layout
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from mmpc.runtime.wire import Outbox
 
 
 class ReplayError(MmpcError, ValueError):
@@ -117,7 +123,7 @@ class _Publishers:
 
         self._zenoh, self._Outbox = zenoh, Outbox
         self.session, self.robot_override, self.keep_order = session, robot_override, keep_order
-        self._by_key: dict[str, tuple[object, object | None]] = {}  # key -> (publisher, Outbox or None)
+        self._by_key: dict[str, tuple[zenoh.Publisher | None, Outbox | None]] = {}  # key -> (publisher, None) or (None, Outbox)
 
     def put(self, s: RecordedSample) -> None:
         key = remap_key(s.key, self.robot_override)
@@ -130,9 +136,10 @@ class _Publishers:
             if outbox.topic.latched:
                 outbox.last = (s.payload, s.attachment)  # answered to a `get` by serve()
         else:
+            assert pub is not None  # one of the two is declared
             pub.put(s.payload, encoding=self._zenoh.Encoding(s.encoding), attachment=s.attachment)
 
-    def _declare(self, key: str):
+    def _declare(self, key: str) -> tuple[zenoh.Publisher | None, Outbox | None]:
         row, layout = None, None
         if not self.keep_order:
             parsed = ros2.parse_key(key)  # a ROS 2 wire key: the same wire again (AdvancedPublisher if latched)
@@ -159,7 +166,10 @@ class _Publishers:
 
     def close(self) -> None:
         for pub, outbox in self._by_key.values():
-            (outbox.undeclare() if outbox is not None else pub.undeclare())
+            if outbox is not None:
+                outbox.undeclare()
+            elif pub is not None:
+                pub.undeclare()
 
 
 class LockstepGate:
@@ -189,6 +199,7 @@ class LockstepGate:
         from mmpc.msgs import codec
 
         stamp = codec.stamp_ns_of(codec.decode(s.payload, self.state_type))
+        assert stamp is not None  # a robot_state has a header
         deadline = time.monotonic() + self.timeout_s
         while stamp not in self._answered:
             sample = self._sub.try_recv()

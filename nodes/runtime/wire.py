@@ -72,7 +72,7 @@ class Outbox:
         self.encoding = self.layout.encoding(self.topic)  # None on the ros2 wire
         self.gid = os.urandom(codec.GID_SIZE)
         self.sequence_number = 0  # of the last sample put
-        self.last: tuple[bytes, bytes] | None = None  # (payload, attachment) of the last sample
+        self.last: tuple[bytes, bytes | None] | None = None  # (payload, attachment) of the last sample
         qos: dict[str, Any] = dict(congestion_control=_CONGESTION[self.topic.congestion], priority=_PRIORITY[self.topic.priority],
                    express=self.topic.express, reliability=zenoh.Reliability.RELIABLE)
         if self.encoding is not None:
