@@ -60,7 +60,8 @@ def bench_core(n_samples: int) -> dict[str, dict[str, float]]:
     robot, drive, samples = _streams(n_samples)
     by_stamp = {s.stamp_ns: s for s in samples}
     est = Estimator(robot)
-    step, step_fix = [], []
+    step: list[float] = []
+    step_fix: list[float] = []
     fused_since = False
     for kind, s in drive.events():
         if kind == "fix":

@@ -32,6 +32,7 @@ import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -39,6 +40,10 @@ from mmpc.errors import ConfigError
 from mmpc.model.pose import rot_zyx
 from mmpc.planner.progress import HELD_STATUS  # light: not the NMPC
 from mmpc.tools.report import ORI_TOL, POS_TOL_M
+
+if TYPE_CHECKING:
+    from mmpc.runtime.launch_file import LaunchPlan
+    from mmpc.tools.scenarios import RunRequest
 
 __all__ = ["judge_against_goal", "path_contacts", "closing", "PlannerRecord", "planner_record", "GoalRun", "goal_sets",
            "judge_log", "run_goals", "select_goals", "table_text", "FAILURE_KINDS", "end_constraints", "last_arm_q"]
@@ -96,7 +101,7 @@ def planner_record(mcap_path: str | Path) -> PlannerRecord:
 
     from mmpc.msgs import topics
 
-    rec, reasons = PlannerRecord(), Counter()
+    rec, reasons = PlannerRecord(), Counter[str]()
     with open(mcap_path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _, _, _, msg in reader.iter_decoded_messages(topics=[topics.topic("solver_stats").ros_name]):
@@ -369,7 +374,7 @@ def select_goals(goals: list, limit: int | None = None, only: list[int] | None =
 
 
 def run_goals(goal_set, out: Path, *, limit: int | None = None, only: list[int] | None = None, seed: int | None = None,
-              time_limit_s: float = 180.0, extra_sets: list[str] = (), pos_tol_m: float = POS_TOL_M,
+              time_limit_s: float = 180.0, extra_sets: Sequence[str] = (), pos_tol_m: float = POS_TOL_M,
               ori_tol: float = ORI_TOL, progress=None, from_logs: bool = False) -> list[GoalRun]:
     """Run the goals one after the other (``--jobs 1``: one stack at a time on a shared machine);
     ``from_logs``: run nothing, judge the logs an earlier run left in ``out`` (goal_<id>.mcap)."""
@@ -380,7 +385,7 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, only: list[int] 
 
     goals = select_goals(goal_set.goals, limit, only)
     out.mkdir(parents=True, exist_ok=True)
-    planned = []
+    planned: list[tuple[Any, RunRequest, LaunchPlan | None, list[str]]] = []  # (goal, request, plan, sets)
     for g in goals:  # every run is validated before the first starts
         req = RunRequest(f"goal_{g.id}", scenario_file(g.start_scenario))
         extra = goal_sets(g, goal_set.variant) + list(extra_sets)
@@ -390,9 +395,9 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, only: list[int] 
             continue
         sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
                           port=0, extra=extra)
-        plan = load_launch_file(req.launch_file, overrides=config.parse_set(sets))
-        check_shared_settings(plan)
-        planned.append((g, req, plan, extra))
+        run_plan = load_launch_file(req.launch_file, overrides=config.parse_set(sets))
+        check_shared_settings(run_plan)
+        planned.append((g, req, run_plan, extra))
     say = (lambda text, end="\n": (progress.write(text + end), progress.flush())) if progress else (lambda *a, **k: None)
     earlier = {}  # from_logs: what the runs' own table said of the launcher (wall time, exit code)
     if from_logs and (out / "goals.json").is_file():
@@ -407,6 +412,7 @@ def run_goals(goal_set, out: Path, *, limit: int | None = None, only: list[int] 
         else:
             sets = _overrides(req, out, mode="lockstep", seed=seed, time_limit_s=time_limit_s, wall_limit_s=None,
                               port=free_port(), extra=extra)
+            assert plan is not None  # planned with its plan unless from_logs
             (r,) = run_one(req, plan, sets, out, pos_tol_m, ori_tol)   # one robot a goal run
             gr = judge_log(g, Path(r.mcap), goal_set.variant, stop=r.stop, exit_code=r.exit_code, wall_s=r.wall_s,
                            error=r.error if r.summary is None else None, pos_tol_m=pos_tol_m, ori_tol=ori_tol)

@@ -40,6 +40,7 @@ import math
 import tempfile
 import time
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -127,11 +128,14 @@ def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = N
     extra = ["--poll-s", str(poll_s)] if poll_s is not None else []
     logs = Path(tempfile.mkdtemp(prefix="mmpc-bench-planner-"))
     router = RouterProcess.start(log_path=logs / "router.log")
-    rows, floor_ms = [], []
+    rows: list[tuple[int, float, float]] = []  # (state stamp ns, latency ms, wire ms)
+    floor_ms: list[float] = []
     t_ready = time.perf_counter()
     try:
         with TestSession(router.endpoint, "benchplanner") as sess:
             cmd_in, stats_in = sess.subscribe("cmd"), sess.subscribe("solver_stats")
+            cmd_wake = cmd_in.wake
+            assert cmd_wake is not None  # TestSession.subscribe gives every inbox its wake event
             diag_in, pong_in = sess.subscribe("diagnostics"), sess.subscribe("bench/pong")
             planner = start_node_process("planner", endpoint=router.endpoint, robot=sess.robot, params=params,
                                          timing=timing, extra_args=extra, log_path=logs / "planner.log")
@@ -173,8 +177,8 @@ def bench_latency(periods: int = 200, scenario: int = 1, backend: str | None = N
                         left = t - time.monotonic()
                         if left <= 0:
                             return False
-                        cmd_in.wake.wait(min(0.05, left))
-                        cmd_in.wake.clear()
+                        cmd_wake.wait(min(0.05, left))
+                        cmd_wake.clear()
 
                 while answered < periods + warmup:
                     if lockstep:
@@ -269,7 +273,7 @@ def bench_stack(out: Path | None = None) -> dict:
             "solve_ms": solve, "planner_overhead_estimate_ms": loop["median"] - est["median"] - solve["median"]}
 
 
-def solve_times_from_mcap(path: Path) -> np.ndarray:
+def solve_times_from_mcap(path: str | Path) -> np.ndarray:
     """Every ``solver_stats.solve_time_s`` of a run's log, s."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -282,7 +286,7 @@ def solve_times_from_mcap(path: Path) -> np.ndarray:
                          make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[name])])
 
 
-def bench_lockstep_vs_inprocess(scenario: int, sets: list[str] = (), out: Path | None = None) -> dict:
+def bench_lockstep_vs_inprocess(scenario: int, sets: Sequence[str] = (), out: Path | None = None) -> dict:
     """The solve inside the lockstep stack against the same NMPC in-process (ms, one run each, back to back).
 
     Both use the planner's NmpcConfig from the scenario's launch file (with ``sets``) without the

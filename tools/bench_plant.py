@@ -140,6 +140,7 @@ def bench_node(periods: int, scenario: int = 1, contact_check_every_steps: int =
             plant.stop()
     finally:
         router.stop()
+    assert t_first is not None and t_last is not None  # the loop runs at least once (periods >= 0)
     wall = t_last - t_first
     out = {"contact_check_every_steps": contact_check_every_steps, "periods": periods, "sim_s": periods * tau_s,
            "wall_s": wall,

@@ -225,7 +225,7 @@ class Estimator:
         return Rejection.JOINT_COUNT if len(names) != len(self.joint_names) else Rejection.JOINT_NAMES
 
     # ---------------------------------------------------------------- pose fixes
-    def on_fix(self, stamp_ns: int, position_xyz: Sequence[float], quat_xyzw: Sequence[float],
+    def on_fix(self, stamp_ns: int, position_xyz: npt.ArrayLike, quat_xyzw: npt.ArrayLike,
                covariance_6x6: Sequence[float] | None = None, frame_id: str | None = None,
                now_ns: int | None = None) -> str:
         """A pose fix (geometry_msgs/PoseWithCovariance's fields): returns what became of it.

@@ -70,7 +70,7 @@ def compile_functions(name: str, functions: list[ca.Function], opt_level: str = 
         cg.add(f)
         cg.add(f.jacobian())
     source = cg.dump()
-    key = hashlib.sha256("\n".join([source, opt_level, cc[1], ca.__version__]).encode()).hexdigest()[:16]
+    key = hashlib.sha256("\n".join([source, opt_level, cc[1], ca.__version__]).encode()).hexdigest()[:16]  # type: ignore[attr-defined]  # stubs omit __version__
     library = cache_dir() / f"{name}_{key}.so"
     cached = library.exists()
     compile_time_s = 0.0

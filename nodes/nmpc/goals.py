@@ -80,5 +80,5 @@ def start_freezes(nmpc: Nmpc, goal: Goal, periods: int = 25) -> tuple[bool, str]
         plant.step(r.u, r.qdot, nmpc.config.tau_s)
         moved = max(moved, float(np.max(np.abs(plant.q - np.asarray(s.initial_q)))),
                     float(np.max(np.abs(plant.base_pose[:2] - np.asarray(s.initial_base_pose[:2])))))
-    reason = max(texts, key=texts.get) if texts else ""
+    reason = max(texts, key=texts.__getitem__) if texts else ""
     return moved < 1e-3, f"{sum(texts.values())} of {periods} solves failed{': ' + reason if reason else ''}"
