@@ -129,8 +129,9 @@ class GoalSet:
             if not isinstance(sid, int) or not 1 <= sid <= 8:
                 raise ConfigError(f"{where}.start_scenario: expected a Table 1 scenario id 1..8, got {sid!r}")
             ids.add(gid)
-            goals.append(Goal(gid, sid, tuple(parse_number(v, f"{where}.p_world_m") for v in g["p_world_m"]),
-                              tuple(parse_number(v, f"{where}.zyx_rad") for v in g["zyx_rad"]),
+            px, py, pz = (parse_number(v, f"{where}.p_world_m") for v in g["p_world_m"])  # 3: checked above
+            yaw, pitch, roll = (parse_number(v, f"{where}.zyx_rad") for v in g["zyx_rad"])
+            goals.append(Goal(gid, sid, (px, py, pz), (yaw, pitch, roll),
                               g.get("contact_free"), g.get("kinematic"), g.get("reach") or {}))
         info = {k: v for k, v in doc.items() if k not in ("variant", "goals")}
         return cls(variant, goals, info, path)
@@ -228,7 +229,8 @@ def generate(variant: str = "paper", count: int = 60, seed: int = 1, seeds_per_g
     margin_m = ocp_margin_m() if margin_m is None else float(margin_m)
     free = ReachabilityStudy(variant, collision=True, margin_m=margin_m)
     kin = ReachabilityStudy(variant, collision=False)
-    kept, kinematic = [], []
+    kept: list[Goal] = []
+    kinematic: list[Goal] = []
     n = 0
     try:
         while len(kept) < count and n < max_candidates:
@@ -236,13 +238,14 @@ def generate(variant: str = "paper", count: int = 60, seed: int = 1, seeds_per_g
             sid, p, zyx = sample_goal(rng, starts, box)
             r = free.study(p, zyx, seeds=seeds_per_goal, rng_seed=seed * 100_000 + n, stop_after_hits=1, miss_seeds=0)
             rk = r if r.found else kin.study(p, zyx, seeds=kinematic_seeds, rng_seed=seed * 100_000 + n, stop_after_hits=1, miss_seeds=0)
-            base = dict(start_scenario=sid, p_world_m=tuple(round(float(v), 6) for v in p),
-                        zyx_rad=tuple(round(float(v), 6) for v in zyx))
+            p_world_m = (round(float(p[0]), 6), round(float(p[1]), 6), round(float(p[2]), 6))
+            zyx_rad = (round(float(zyx[0]), 6), round(float(zyx[1]), 6), round(float(zyx[2]), 6))
             if r.found:
-                kept.append(Goal(len(kept) + 1, contact_free=True, kinematic=True, reach=_reach_record(r), **base))
+                kept.append(Goal(len(kept) + 1, sid, p_world_m, zyx_rad, contact_free=True, kinematic=True,
+                                 reach=_reach_record(r)))
             if rk.found:
-                kinematic.append(Goal(len(kinematic) + 1, contact_free=r.found, kinematic=True,
-                                      reach=_reach_record(r if r.found else rk), **base))
+                kinematic.append(Goal(len(kinematic) + 1, sid, p_world_m, zyx_rad, contact_free=r.found, kinematic=True,
+                                      reach=_reach_record(r if r.found else rk)))
             if progress:
                 progress.write(f"candidate {n}: start {sid}, p {np.round(p, 3).tolist()}, zyx {np.round(zyx, 3).tolist()}: "
                                f"{'contact-free' if r.found else ('kinematic only' if rk.found else 'unreachable')} "

@@ -13,6 +13,7 @@ Conventions
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from mmpc.errors import ModelError
 
@@ -148,7 +149,7 @@ def quat_from_rot(R: np.ndarray) -> np.ndarray:
     return -q_xyzw if q_xyzw[3] < 0.0 else q_xyzw
 
 
-def rot_from_quat(q: np.ndarray) -> np.ndarray:
+def rot_from_quat(q: npt.ArrayLike) -> np.ndarray:
     """Rotation matrix of the quaternion (x, y, z, w), ROS order; q is normalised first."""
     q = np.asarray(q, dtype=float).reshape(-1)
     n = np.linalg.norm(q) if q.size == 4 else 0.0
