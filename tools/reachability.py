@@ -41,7 +41,7 @@ import json
 import math
 import sys
 from dataclasses import asdict, dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
@@ -176,7 +176,7 @@ class ReachabilityStudy:
             lbg += [1e-6] * len(g_col)
         self._n_rows = len(g)
         P = ca.vertcat(p_goal, ca.vec(R_goal))
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-14,
+        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-14,
                 "ipopt.acceptable_tol": 1e-10, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 300,
                 "ipopt.constr_viol_tol": 1e-8}
         self.solver = ca.nlpsol("reach_ik", "ipopt", {"x": w, "p": P, "f": f, "g": ca.vertcat(*g)}, opts)
@@ -229,16 +229,16 @@ class ReachabilityStudy:
                         if other == body:
                             rows.append(ca.norm_2(ci - C[:, j]) - ri - radii[j])
         for ob in self.obstacles:                               # every sphere, and the base's footprint
-            centre, sz = ca.DM(ob.center_world_m), ca.DM(size3(ob))
+            ob_centre, ob_size = ca.DM(ob.center_world_m), ca.DM(size3(ob))
             for i in range(len(links)):
                 p_i = p_wb + R_wb @ C[:, i]
-                rows.append(signed_distance_sx(ob.kind, p_i, centre, sz, ob.yaw_rad) - radii[i] - margin_m)
+                rows.append(signed_distance_sx(ob.kind, p_i, ob_centre, ob_size, ob.yaw_rad) - radii[i] - margin_m)
             top_world = self.robot.base_height_m + float(col.chassis_box[0][2] + col.chassis_box[1][2] / 2)
             if ob.bottom_world_m < top_world:
                 fc, fr = col.footprint_circles()
                 for k in range(len(fc)):
                     p_k = p_wb[0:2] + R_wb[0:2, 0:2] @ ca.DM(fc[k])
-                    rows.append(footprint_signed_distance_sx(ob.kind, p_k, centre, sz, ob.yaw_rad) - fr - margin_m)
+                    rows.append(footprint_signed_distance_sx(ob.kind, p_k, ob_centre, ob_size, ob.yaw_rad) - fr - margin_m)
         return rows
 
     # ------------------------------------------------------------------ one seed
@@ -393,6 +393,7 @@ def _fmt_pose(p: ReachPose) -> str:
 
 def _verdict(r: ReachResult) -> str:
     if r.found:
+        assert r.best is not None  # found: best is its pose
         return f"reachable, {r.hits}/{r.seeds} seeds: {_fmt_pose(r.best)}"
     if r.closest is None:
         return f"NOT reachable, {r.seeds} seeds, no seed ended feasible"
@@ -410,6 +411,7 @@ def markdown_table(rows: Sequence[tuple[int | str, ReachResult]], kinematic: dic
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for sid, r in rows:
         if r.found:
+            assert r.best is not None  # found: best is its pose
             cell = _fmt_pose(r.best)
         elif r.closest is not None:   # the miss in numbers (the poses are in the JSON)
             c, o = r.closest, r.closest_at_orientation
@@ -483,20 +485,24 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--seeds: expected >= 1; --inflation-m: expected > 0")
     if args.from_json:
         doc = json.loads(open(args.from_json).read())
-        rows = [(d["goal"], ReachResult.from_dict(d)) for d in doc["rows"]]
+        json_rows = [(d["goal"], ReachResult.from_dict(d)) for d in doc["rows"]]
         kin = {(d["goal"], d["variant"]): ReachResult.from_dict(d) for d in doc["without_contact_constraints"]}
-        print(markdown_table(rows, kin or None), end="")
+        print(markdown_table(json_rows, kin or None), end="")
         return 0
     variants = VARIANTS if args.variant == "both" else (args.variant,)
     obstacles = _load_obstacles(args.obstacles)
     collision = not args.no_collision
     kw = dict(seeds=args.seeds, rng_seed=args.rng_seed, inflation_m=args.inflation_m, obstacles=obstacles)
+    rows: Sequence[tuple[int | str, ReachResult]]
+    kin_rows: Sequence[tuple[int | str, ReachResult]]
     if args.goal:
         p, zyx = parse_pose(args.goal)
-        rows, kin_rows = [], []
+        goal_rows: list[tuple[int | str, ReachResult]] = []
+        goal_kin_rows: list[tuple[int | str, ReachResult]] = []
+        rows, kin_rows = goal_rows, goal_kin_rows
         for v in variants:
-            for coll, dest in ((collision, rows), (False, kin_rows)):
-                if dest is kin_rows and not (args.compare and collision):
+            for coll, dest in ((collision, goal_rows), (False, goal_kin_rows)):
+                if dest is goal_kin_rows and not (args.compare and collision):
                     continue
                 s = ReachabilityStudy(v, collision=coll, inflation_m=args.inflation_m, obstacles=obstacles)
                 try:
