@@ -22,6 +22,8 @@ import platform
 import sys
 import time
 
+from typing import Any
+
 import numpy as np
 
 __all__ = ["add_arguments", "run", "bench_closed_loop", "bench_horizons"]
@@ -35,7 +37,7 @@ def _ints(text: str) -> list[int]:
 
 
 #: Solver set-ups the benchmark knows besides the backends themselves: name -> NmpcConfig changes.
-VARIANTS = {"ipopt-nsc": {"backend": "ipopt", "ipopt_hessian": "no_singularity_curvature"},
+VARIANTS: dict[str, dict[str, Any]] = {"ipopt-nsc": {"backend": "ipopt", "ipopt_hessian": "no_singularity_curvature"},
             # the RTI without the collision rows (issue 13): `--collisions` runs it beside "rti"
             "rti-nocol": {"backend": "rti", "collision_avoidance": False},
             # the RTI with full Gauss-Newton steps, as before issue 14's line search
@@ -138,8 +140,9 @@ def bench_closed_loop(robot, scenarios: list[int], backends: list[str], t_max_s:
     nmpcs, builds = {}, {}
     for b in backends:
         nmpcs[b], builds[b] = _build(robot, b, **changes)
-    per = {b: {"times": [], "cpu": [], "iterations": [], "failures": 0, "fallbacks": {"none": 0, "shifted": 0, "zero": 0},
-               "scenarios": {}} for b in backends}
+    per: dict[str, dict[str, Any]] = {
+        b: {"times": [], "cpu": [], "iterations": [], "failures": 0, "fallbacks": {"none": 0, "shifted": 0, "zero": 0},
+            "scenarios": {}} for b in backends}
     states = {}
     for s in scenarios:
         for b in backends:
@@ -291,7 +294,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 #: The OCP before issue 18 (hard rows, det(J J^T), the check at the OCP's threshold) and after.
-FREEZE_CONFIGS = {
+FREEZE_CONFIGS: dict[str, dict[str, Any]] = {
     "before": {"soft_constraints": False, "singularity_form": "det", "collision_avoidance": False,
                "singularity_check_factor": 2.0, "rti_keep_iterate": False},
     "after": {"collision_avoidance": False},
@@ -399,7 +402,7 @@ def _profile(robot, args) -> int:
         r = run_scenario(table[s], loop, t_max_s=args.scaling_steps * loop.config.tau_s, hold_s=0.0, keep_states=True)
         states[s] = ((table[s].p_ref, table[s].R_ref), r.states[: args.scaling_steps])
     load0 = _load()
-    report = {"machine": _machine(), "load_start": load0, "parts": bench_profile(robot, states, args.horizons),
+    report: dict[str, Any] = {"machine": _machine(), "load_start": load0, "parts": bench_profile(robot, states, args.horizons),
               "load_end": _load()}
     if args.json:
         print(json.dumps(report, indent=2))
