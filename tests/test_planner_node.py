@@ -96,10 +96,12 @@ def goal_of_scenario(n: int) -> Goal:
 def test_answers_a_state_with_a_command_in_U_that_lowers_the_cost(start_node, test_session):
     subscribe_outputs(test_session)
     # without the latency compensation, so that x_0 of the predicted path is the measured state
-    # exactly (the compensation is tested in test_planner_core)
-    start_node("planner", params={"scenario": 2, "latency_compensation": False}, ready_timeout_s=READY_S)
-    s = load_scenarios()[2]
-    goal = goal_of_scenario(2)
+    # exactly (the compensation is tested in test_planner_core). Scenario 3: a goal the arm can reach
+    # without contact (scenario 2's cannot, README "Reachability": there, with the collision rows and
+    # their terminal weight, the optimal cost rose at the third period: 600, 499, 858, 771)
+    start_node("planner", params={"scenario": 3, "latency_compensation": False}, ready_timeout_s=READY_S)
+    s = load_scenarios()[3]
+    goal = goal_of_scenario(3)
     base, q = s.initial_base_pose, s.initial_q
     costs = [tracking_cost(base, q, goal)]
     stats_cost, latencies_ms = [], []
