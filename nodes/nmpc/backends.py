@@ -23,6 +23,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -102,9 +103,10 @@ class RtiBackend:
         self._hess = ca.Function("rti_hess", [ps], [hess_f], ["p"], ["H"])
         # f is quadratic in w: f(w) = f0 + c^T w + w^T H w / 2, grad f = c + H w. H, c, f0 are
         # computed once per reference; each iteration then needs no call for the objective.
-        self._quad_p: np.ndarray | None = None
-        self._H = self._c = None
-        self._H_rows = self._H_cols = self._H_vals = None
+        self._quad_p: np.ndarray | None = None        # the reference H, c, f0 are for (None: none yet)
+        self._H: ca.DM = ca.DM()                       # all set by _set_reference before a solve uses them
+        self._c = self._H_vals = np.zeros(0)
+        self._H_rows = self._H_cols = np.zeros(0, np.int64)
         self._f0 = 0.0
         jac_sp = self._lin.sparsity_out(1)
         self.profile: dict[str, float] = dict.fromkeys(PROFILE_KEYS, 0.0)   # the last solve's
@@ -233,7 +235,7 @@ class IpoptBackend:
         t0 = time.perf_counter()
         nlp = ocp.nlp_sx()
         self.lbg, self.ubg = nlp["lbg"], nlp["ubg"]
-        opts = {
+        opts: dict[str, Any] = {
             "print_time": False, "error_on_fail": False,
             # bound_relax_factor 0: IPOPT's default relaxes every bound by 1e-8 (relative), i.e. it
             # would solve a slightly larger problem than the other backend (measured: 1.5e-6

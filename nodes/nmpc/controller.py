@@ -194,7 +194,7 @@ class Nmpc:
         cfg, ocp = self.config, self.ocp
         P_ref, R_refs = _reference_stages(reference, self.N + 1)   # (N+1, 3), (N+1, 3, 3)
         x_hat = _state(measured)
-        if x_hat is None or P_ref is None:
+        if x_hat is None or P_ref is None or R_refs is None:   # (both None together)
             return self._zero_result(t0, Status.BAD_INPUT, "measured state or reference not finite / wrong size",
                                      measured, reference)
         p_ref, R_ref = P_ref[0], R_refs[0]                          # the reference now (stage 0)
@@ -229,6 +229,7 @@ class Nmpc:
                 status, text = Status.OUTSIDE_U, f"command outside U by {violation:.3g} (relative)"
             clipped = violation > 0.0
         if status == Status.SOLVED:
+            assert u_cmd is not None                                  # SOLVED: _command_in_U gave one
             c0 = time.process_time()
             u_cmd, fraction, status, text = self._safe_step(x_hat, measured, u_cmd, text)
             self.profile["safe_step_s"] = time.process_time() - c0
@@ -400,6 +401,7 @@ class Nmpc:
         """Clearances (cm) of the covering spheres over every candidate row (margin NOT included:
         < 0 is a contact): the self rows at each of q_points, the obstacle rows at state x."""
         col = self.ocp.collision
+        assert col is not None                                        # called with the collision rows only
         parts = [col.self_clearances(q_points).ravel() + 100.0 * col.self_margin_m]
         if self._obstacles and x is not None:
             sph, cir = col.world_clearances(x, self._obstacles)

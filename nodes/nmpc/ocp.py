@@ -50,11 +50,12 @@ Departures from the paper, all in robot.md or the README:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, TypeVar
 
 import casadi as ca
 import numpy as np
 
+from mmpc.errors import SolverError
 from mmpc.model.collision import collision_model
 from mmpc.model.prediction import NU, NX, PredictionModel, PredictionState
 from mmpc.model.prediction import ControlIndex as UI  # named views of the 10-control (u, qdot)
@@ -68,17 +69,18 @@ __all__ = ["NmpcOcp", "NP_REF", "ldl_pivots", "StageFunctions"]
 
 NP_REF = 12  # parameters of the reference of one stage: p_ref (3), f(R_ref) (9); N+1 of them
 _INF = np.inf
+_Sym = TypeVar("_Sym", ca.SX, ca.MX)   # the NLP is built in SX (IPOPT) or MX over compiled stage functions (RTI)
 
 
-def ldl_pivots(A) -> list:
+def ldl_pivots(A: Any) -> list[Any]:
     """Pivots d_i of A = L D L^T (no pivoting; A symmetric positive definite): det A = prod d_i.
 
     Written out for a symbolic 6x6 A this is ~5x smaller than casadi.det's expansion, and so
     are its derivatives (measured: 1.8k against 8.2k SX instructions for det and gradient).
     """
     n = A.shape[0]
-    L: dict[tuple[int, int], object] = {}
-    d: list = []
+    L: dict[tuple[int, int], Any] = {}      # entries of A's kind (SX, MX or numbers)
+    d: list[Any] = []
     for j in range(n):
         dj = A[j, j] - sum(L[j, m] ** 2 * d[m] for m in range(j))
         d.append(dj)
@@ -90,13 +92,19 @@ def ldl_pivots(A) -> list:
 @dataclass(frozen=True)
 class StageFunctions:
     """The model pieces the constraints are built from (SX casadi.Functions, or compiled externals)."""
-    dynamics: Callable        # (x, u, tau_s) -> x_next, eq. (11) (explicit Euler)
-    singularity: Callable     # q -> c(q): det(J J^T) or log det(J J^T), eq. (15e) corrected
-    collision_self: Callable | None = None   # (q, S_self) -> selected self rows (cm), collision_rows
-    collision_world: Callable | None = None  # (x, P) -> the broad phase's obstacle rows (cm)
+    dynamics: ca.Function        # (x, u, tau_s) -> x_next, eq. (11) (explicit Euler)
+    singularity: ca.Function     # q -> c(q): det(J J^T) or log det(J J^T), eq. (15e) corrected
+    collision_self: ca.Function | None = None   # (q, S_self) -> selected self rows (cm), collision_rows
+    collision_world: ca.Function | None = None  # (x, P) -> the broad phase's obstacle rows (cm)
 
-    def functions(self) -> list:
+    def functions(self) -> list[ca.Function]:
         return [f for f in (self.dynamics, self.singularity, self.collision_self, self.collision_world) if f is not None]
+
+    def collision_functions(self) -> tuple[ca.Function, ca.Function]:
+        """(collision_self, collision_world), which an OCP with collision rows needs."""
+        if self.collision_self is None or self.collision_world is None:
+            raise SolverError("StageFunctions: the OCP has collision rows but no collision functions were given")
+        return self.collision_self, self.collision_world
 
 
 class NmpcOcp:
@@ -253,7 +261,7 @@ class NmpcOcp:
         rho = {"box": cfg.penalty_box, "singularity": cfg.penalty_singularity, "collision": cfg.penalty_collision}
         return np.array([rho[kind] for kind, _ in self.slack_keys], float)
 
-    def constraints(self, w, p, fns: StageFunctions) -> tuple[object, np.ndarray, np.ndarray]:
+    def constraints(self, w: _Sym, p: _Sym, fns: StageFunctions) -> tuple[_Sym, np.ndarray, np.ndarray]:
         """g(w; p) with its bounds, in stage order [defect_0, path_0, defect_1, path_1, ..., path_N]."""
         g, lbg, ubg, _ = self._emit_constraints(w, p, fns)
         return g, lbg, ubg
@@ -268,6 +276,7 @@ class NmpcOcp:
         if col is not None:
             n_s = col.k_self * col.n_self
             S_self, P_world = p[self.np_ref:self.np_ref + n_s], p[self.np_ref + n_s:]
+            collision_self, collision_world = fns.collision_functions()
         M, Mc = cfg.singularity_substeps, cfg.collision_substeps
         # --- dynamics (15b): multiple shooting, x_{k+1} = f_mm(x_k, u_k), eq. (11)
         for k in range(N):
@@ -292,9 +301,9 @@ class NmpcOcp:
                             kind="box", point=1, end=True)
                 if col is not None:
                     for j in range(1, Mc + 1):                                 # body, floor, self, in cm
-                        stages.path(k, fns.collision_self(q_at(j / Mc), S_self) + s("collision", j), 0.0, _INF,
+                        stages.path(k, collision_self(q_at(j / Mc), S_self) + s("collision", j), 0.0, _INF,
                                     kind="collision", point=j, end=(j == Mc))
-                    stages.path(k, fns.collision_world(x_end, P_world) + s("collision", Mc), 0.0, _INF,  # obstacles
+                    stages.path(k, collision_world(x_end, P_world) + s("collision", Mc), 0.0, _INF,  # obstacles
                                 kind="obstacle", point=Mc, end=True)
         else:
             # --- singularity (15e) between the stages: the joints move on straight lines in a period
@@ -304,14 +313,14 @@ class NmpcOcp:
                                 kind="singularity", point=j)
                 if col is not None:
                     for j in range(1, Mc):
-                        stages.path(k, fns.collision_self(X[k][XI.q] + (j * tau / Mc) * U[k][UI.qdot], S_self), 0.0, _INF,
+                        stages.path(k, collision_self(X[k][XI.q] + (j * tau / Mc) * U[k][UI.qdot], S_self), 0.0, _INF,
                                     kind="collision", point=j)
             # --- singularity (15e), corrected: det(J J^T) >= factor * eps on the predicted stages
             for k in range(1, N + 1):
                 stages.path(k, fns.singularity(X[k][XI.q]), self.c_min, _INF, kind="singularity", point=0, end=True)
                 if col is not None:
-                    stages.path(k, fns.collision_self(X[k][XI.q], S_self), 0.0, _INF, kind="collision", point=0, end=True)
-                    stages.path(k, fns.collision_world(X[k], P_world), 0.0, _INF, kind="obstacle", point=0, end=True)
+                    stages.path(k, collision_self(X[k][XI.q], S_self), 0.0, _INF, kind="collision", point=0, end=True)
+                    stages.path(k, collision_world(X[k], P_world), 0.0, _INF, kind="obstacle", point=0, end=True)
         return stages.emit()
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
