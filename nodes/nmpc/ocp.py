@@ -55,7 +55,6 @@ from typing import Any, TypeVar
 import casadi as ca
 import numpy as np
 
-from mmpc.errors import SolverError
 from mmpc.model.collision import collision_model
 from mmpc.model.prediction import NU, NX, PredictionModel, PredictionState
 from mmpc.model.prediction import ControlIndex as UI  # named views of the 10-control (u, qdot)
@@ -102,8 +101,7 @@ class StageFunctions:
 
     def collision_functions(self) -> tuple[ca.Function, ca.Function]:
         """(collision_self, collision_world), which an OCP with collision rows needs."""
-        if self.collision_self is None or self.collision_world is None:
-            raise SolverError("StageFunctions: the OCP has collision rows but no collision functions were given")
+        assert self.collision_self is not None and self.collision_world is not None, "collision rows without functions"
         return self.collision_self, self.collision_world
 
 
@@ -274,9 +272,9 @@ class NmpcOcp:
         S = [w[self.s_slice(k)] for k in range(N)]
         col = self.collision
         if col is not None:
+            collision_self, collision_world = fns.collision_functions()
             n_s = col.k_self * col.n_self
             S_self, P_world = p[self.np_ref:self.np_ref + n_s], p[self.np_ref + n_s:]
-            collision_self, collision_world = fns.collision_functions()
         M, Mc = cfg.singularity_substeps, cfg.collision_substeps
         # --- dynamics (15b): multiple shooting, x_{k+1} = f_mm(x_k, u_k), eq. (11)
         for k in range(N):
