@@ -188,6 +188,37 @@ def test_joint_states_silent_makes_stale_and_the_stream_returning_recovers():
     assert est.status(est.rejected_total())["level"] == "OK" and est.stale_episodes == 1
 
 
+def test_stale_and_fresh_are_the_cores_events_and_each_change_makes_a_report_due():
+    est = Estimator(ROBOT)
+    assert est.report_due                                    # nothing reported yet
+    assert est.report()["level"] == "WARN" and not est.report_due
+    est, last = _started()
+    assert est.take_events() == []                           # starting is no stale episode, its end no "fresh"
+    assert est.report_due                                    # the staleness changed since the (absent) last report
+    assert est.report()["level"] == "OK" and not est.report_due
+    timeout_ns = int(est.params.joint_states_timeout_s * SEC)
+    est.check_stale(last.stamp_ns + timeout_ns + 1)
+    (kind, detail), = est.take_events()
+    assert kind == "stale" and detail.startswith("joint_states silent for")
+    assert est.report_due and est.report()["level"] == "ERROR" and not est.report_due
+    est.check_stale(last.stamp_ns + timeout_ns + 2)
+    assert est.take_events() == [] and not est.report_due      # still stale: announced once
+    t = last.stamp_ns + timeout_ns + 10_000_000
+    est.on_joint_state(t, last.names, last.position, last.velocity)
+    est.on_fix(t, [1.0, 2.0, 0.0], quat_from_rot(rot_z(0.5)), frame_id="odom")
+    assert est.on_joint_state(t + 10_000_000, last.names, last.position, last.velocity) is not None
+    assert est.take_events() == [("fresh", "")] and est.report_due
+    assert est.report()["level"] == "OK"
+    # a rejection after an OK report: due at once, WARN once, then OK again
+    assert est.on_joint_state(t, last.names, last.position, last.velocity) is None     # stamp not after
+    assert est.report_due and est.report()["level"] == "WARN"
+    assert est.on_joint_state(t, last.names, last.position, last.velocity) is None
+    assert not est.report_due                                # after a WARN the periodic report says it
+    assert est.report()["message"] == "running; 1 input(s) rejected since the last report"
+    assert est.report()["level"] == "OK" and not est.report_due
+    assert est.stale_episodes == 1
+
+
 def test_after_a_long_silence_both_streams_are_reported():
     est, last = _started()
     t = last.stamp_ns + 3 * SEC
@@ -272,7 +303,8 @@ def test_a_time_base_jumping_back_restarts_the_filter_and_the_stream_recovers():
     t = t0 + (n - 1) * 10_000_000
     assert est.on_joint_state(t, *js, source=b"plant2") is None   # the n-th in a row: restart
     assert est.time_base_resets == 1 and "new time base" in est.last_reset
-    assert est.take_events() == [("reset", est.last_reset)] and est.take_events() == []  # said once, to the node
+    # said once, to the node; the restarted filter waits for a fix: a stale episode
+    assert est.take_events() == [("reset", est.last_reset), ("stale", "no pose fix yet")] and est.take_events() == []
     assert est.stale and "no pose fix yet" in est.status()["message"]
     assert est.status()["values"]["time_base_resets"] == "1"
     # the new time base's fixes are fused (not "too old"), the pose is the new one

@@ -87,6 +87,10 @@ class Estimator:
     - ``check_stale(now_ns)`` -> True if stale (call it periodically with the node's clock)
     - ``snapshot()`` -> the newest snapshot, or None while stale or not initialised
     - ``status(rejected_before)`` -> level, message and counters for diagnostics
+    - ``take_events()`` -> what happened since the last call, for the node to announce: ``reset``,
+      ``stale`` (once it has published), ``fresh`` (after a ``stale``)
+    - ``report()`` -> ``status`` since the last report; ``report_due``: one is owed now (the
+      staleness changed, or an input was rejected after an OK report), not at the next period
     """
 
     def __init__(self, model: RobotModel, params: EstimatorParams | None = None, *,
@@ -115,6 +119,10 @@ class Estimator:
         self.time_base_resets = 0
         self.last_reset: str = ""
         self.events: list[tuple[str, str]] = []  # what happened, for the node to announce: ("reset", why)
+        self._stale_announced = False   # a "stale" event went out: its "fresh" is owed
+        # what the last report() said: the staleness (None: no report yet), the level, the rejections
+        self._reported: tuple[bool | None, str] = (None, "OK")
+        self._rejected_at_report = 0
         self.max_lead_ns: int | None = None  # largest stamp - received_ns of an accepted joint state
 
     # ---------------------------------------------------------------- joint states
@@ -204,7 +212,8 @@ class Estimator:
         self.events.append(("reset", why))
 
     def take_events(self) -> list[tuple[str, str]]:
-        """What happened since the last call (``reset``: the time base jumped, the filter restarted), oldest first."""
+        """What happened since the last call, oldest first: ``reset`` (the time base jumped, the filter
+        restarted), ``stale`` (the reasons; only once it has published) and ``fresh`` (after a ``stale``)."""
         out, self.events = self.events, []
         return out
 
@@ -307,8 +316,13 @@ class Estimator:
                            f"(> {p.fix_timeout_s} s)")
         if self._last_fix_ns is not None and not self.ekf.initialized:
             reasons.append("base pose unknown (waiting for a fix after a joint-state gap)")
-        if reasons and not self._stale_reasons and self.snapshots:
+        if reasons and not self._stale_reasons and self.snapshots:      # a stale episode begins
             self.stale_episodes += 1
+            self.events.append(("stale", "; ".join(reasons)))
+            self._stale_announced = True
+        elif not reasons and self._stale_reasons and self._stale_announced:
+            self.events.append(("fresh", ""))
+            self._stale_announced = False
         self._stale_reasons = reasons
 
     @property
@@ -330,6 +344,20 @@ class Estimator:
     def rejected_total(self) -> int:
         """Every input dropped so far (joint states, fixes, gated fixes)."""
         return sum(self.rejections.values()) + self.ekf.counts[FixDecision.REJECTED]
+
+    @property
+    def report_due(self) -> bool:
+        """Is a report owed now rather than at the next periodic one: the staleness changed since the
+        last ``report()`` (or there was none), or an input was rejected since an OK one."""
+        stale_reported, level = self._reported
+        return self.stale != stale_reported or (level == "OK" and self.rejected_total() > self._rejected_at_report)
+
+    def report(self) -> dict:
+        """``status`` for the node's diagnostics: WARN for the rejections since the last report."""
+        st = self.status(self._rejected_at_report)
+        self._rejected_at_report = self.rejected_total()
+        self._reported = (self.stale, st["level"])
+        return st
 
     def status(self, rejected_before: int | None = None) -> dict:
         """Diagnostics: ``level`` ("OK", "WARN", "ERROR"), ``message`` and string ``values``.

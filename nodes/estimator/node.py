@@ -66,10 +66,6 @@ class EstimatorNode(Node):
         self.every(self.ctx.diagnostics_period_s, self.on_report, wall=True)
         self._pending_fixes: collections.deque[Received] = collections.deque(maxlen=_MAX_PENDING_FIXES)
         self._latency_ns: collections.deque[int] = collections.deque(maxlen=_LATENCY_WINDOW)
-        self._reported_rejections = 0
-        self._was_stale: bool | None = None
-        self._stale_announced = False
-        self._status_level = diag.OK
 
     def on_start(self) -> None:
         self.out_tf_static.put(messages.tf_static(self.tree, self.now_ns() or 0))
@@ -114,29 +110,17 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ reporting
     def _after_input(self) -> None:
-        for kind, detail in self.core.take_events():
+        for kind, detail in self.core.take_events():   # reset, stale, fresh
             self.emit_event(kind, detail)
-        stale = self.core.stale
-        if stale != self._was_stale:
-            if stale and self.core.snapshots:          # not while starting: only once it has published
-                self.emit_event("stale", "; ".join(self.core.stale_reasons))
-                self._stale_announced = True
-            elif not stale and self._stale_announced:
-                self.emit_event("fresh")
-                self._stale_announced = False
-            self._was_stale = stale
+        if self.core.report_due:     # the staleness changed, or a new problem: WARN at once
             self.on_report(0)
-        elif self.core.rejected_total() > self._reported_rejections and self._status_level == diag.OK:
-            self.on_report(0)        # a new problem: WARN at once, back to OK at the next periodic report
 
     def on_report(self, _now_ns: int) -> None:
-        st = self.core.status(self._reported_rejections)
-        self._reported_rejections = self.core.rejected_total()
+        st = self.core.report()
         values = dict(st["values"])
         if self._latency_ns:
             lat = np.array(self._latency_ns) / 1e3
             values["joint_state_to_robot_state_us_p50"] = f"{np.percentile(lat, 50):.0f}"
             values["joint_state_to_robot_state_us_p99"] = f"{np.percentile(lat, 99):.0f}"
         values["pending_fixes"] = str(len(self._pending_fixes))
-        self._status_level = _LEVELS[st["level"]]
-        self.report("estimator", self._status_level, st["message"], values)
+        self.report("estimator", _LEVELS[st["level"]], st["message"], values)
