@@ -175,6 +175,7 @@ def test_malformed_commands_are_rejected_and_the_plant_keeps_running(robot, bad,
         assert sim.arm_qdot[0] == pytest.approx(0.1, abs=1e-4)  # the last valid command still holds
         st = sim.status()
         assert st["commands.rejected"] == 1 and st[f"commands.rejected.{reason}"] == 1
+        assert sim.gate.take_rejections() == {reason: 1} and sim.gate.take_rejections() == {}  # reported once
 
 
 def test_stale_future_and_old_commands_are_rejected(robot):
@@ -189,6 +190,9 @@ def test_stale_future_and_old_commands_are_rejected(robot):
         assert sim.submit(cmd(sim, stamp_ns=old, state_stamp_ns=t)) == "too_old"
         assert sim.submit(cmd(sim, state_stamp_ns=t), awaited_state_ns=t - 1) == "not_awaited"
         assert sim.status()["commands.accepted"] == 1
+        assert sim.gate.take_rejections() == {"stale": 2, "future": 1, "too_old": 1, "not_awaited": 1}
+        assert sim.submit(cmd(sim, state_stamp_ns=t + 1)) == "future"
+        assert sim.gate.take_rejections() == {"future": 1} and sim.gate.rejected["future"] == 2
 
 
 def test_a_command_answering_an_old_state_is_stale_however_fresh_its_header(robot):

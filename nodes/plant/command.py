@@ -54,6 +54,7 @@ class CommandGate:
     watchdog_active: bool = False            # True while zero speeds are forced after silence
     last_trip_ns: int | None = None          # sim time of the step at which it last fired
     events: list[tuple[str, int]] = field(default_factory=list)  # what happened, for the node: ("watchdog", t_ns)
+    new_rejections: Counter = field(default_factory=Counter)      # by reason, since take_rejections()
 
     def submit(self, cmd: Command, now_ns: int, awaited_state_ns: int | None = None) -> str | None:
         """Accept ``cmd`` at sim time ``now_ns`` or return the reason (a key of REJECT_REASONS).
@@ -63,6 +64,7 @@ class CommandGate:
         reason = self._check(cmd, now_ns, awaited_state_ns)
         if reason is not None:
             self.rejected[reason] += 1
+            self.new_rejections[reason] += 1
             return reason
         self.last_applied, self.last_applied_at_ns = cmd, now_ns
         self.accepted += 1
@@ -107,6 +109,11 @@ class CommandGate:
     def take_events(self) -> list[tuple[str, int]]:
         """What happened since the last call (the node announces it), oldest first."""
         out, self.events = self.events, []
+        return out
+
+    def take_rejections(self) -> Counter:
+        """The commands rejected since the last call, by reason (the node reports them once)."""
+        out, self.new_rejections = self.new_rejections, Counter()
         return out
 
     @property

@@ -89,7 +89,6 @@ class PlantNode(Node):
         # it (the whole loop: estimator, planner, two hops each way), us, the recent ones
         self._loop_latency_us: collections.deque[float] = collections.deque(maxlen=2000)
         self._last_status = 0.0
-        self._reported_rejections = 0
 
     def _initial_state(self, p: PlantParams) -> InitialState:
         """The launch file's scenario, else the params' pose and q, else the params' scenario
@@ -197,8 +196,7 @@ class PlantNode(Node):
         g = self.sim.gate
         for _kind, _t_ns in g.take_events():  # the watchdog fired (its only event)
             self.emit_event("watchdog", f"no valid command for {self.sim_params.watchdog_ns * 1e-9:.3f}s: motors stopped")
-        new_rejections = g.rejected_total - self._reported_rejections
-        self._reported_rejections = g.rejected_total
+        new_rejections = sum(g.take_rejections().values())
         if g.watchdog_active:
             level, msg = diag.WARN, f"watchdog: no valid command for > {self.sim_params.watchdog_ns * 1e-9:.3f} s, motors stopped"
         elif new_rejections:
