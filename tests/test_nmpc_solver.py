@@ -187,6 +187,17 @@ def test_bad_input_never_raises(robot, fast, scenarios):
     assert r.fallback == "zero" and r.status in (Status.BAD_INPUT, Status.EXCEPTION)
 
 
+def test_a_checked_state_gives_the_same_x_hat_unchecked(robot, scenarios):
+    """Nmpc trusts a CheckedState (checked once, at the planner's boundary): the same x_hat, bit for
+    bit, as the checked path of a plain MeasuredState, and no second finiteness check."""
+    from mmpc.nmpc.controller import CheckedState, _state
+    m = start_of(robot, scenarios[3])
+    checked = CheckedState(m.base_pose, m.q, m.p_world_ee, m.R_world_ee)
+    np.testing.assert_array_equal(_state(checked), _state(m))
+    assert _state(MeasuredState(m.base_pose, np.full(7, np.nan), m.p_world_ee, m.R_world_ee)) is None
+    assert np.isnan(_state(CheckedState(m.base_pose, np.full(7, np.nan), m.p_world_ee, m.R_world_ee))).any()
+
+
 def test_half_turn_direction(robot, scenarios):
     """Scenario 8 (Rz(pi) from the identity): the seed turns negatively about z, where q5 has
     4.55 rad of range instead of 1.25; no seed a quarter turn away."""

@@ -302,6 +302,17 @@ def test_a_malformed_snapshot_is_refused_once_at_the_boundary(field_name, value)
     assert core.next_instant_ns is None  # not acted on: the next good snapshot is the first instant
 
 
+def test_the_boundary_hands_the_controller_a_checked_state():
+    """The one check of the planner process: the controller gets a CheckedState, which Nmpc does not
+    check again (its own check is for other callers' raw MeasuredStates)."""
+    from mmpc.nmpc.controller import CheckedState
+    core, ctrl = make_core()
+    core.step(snapshot(0), now_ns=0)
+    (measured, _), = ctrl.calls
+    assert isinstance(measured, CheckedState)
+    assert measured.q.dtype == float and measured.R_world_ee.shape == (3, 3)
+
+
 # --------------------------------------------------------------------------- convergence
 def _at_goal_snapshot(core: PlannerCore, stamp_ns: int, dp_m: float = 0.0, angle_rad: float = 0.0) -> StateSnapshot:
     s = snapshot(stamp_ns)

@@ -47,7 +47,7 @@ from mmpc.nmpc.config import NmpcConfig
 from mmpc.nmpc.half_turn import half_turn_controls, half_turn_direction
 from mmpc.nmpc.ocp import NmpcOcp
 
-__all__ = ["Nmpc", "MeasuredState", "Reference", "Preview", "NmpcResult", "Fallback", "integrate_base_pose"]
+__all__ = ["Nmpc", "MeasuredState", "CheckedState", "Reference", "Preview", "NmpcResult", "Fallback", "integrate_base_pose"]
 
 Fallback = Literal["none", "shifted", "zero"]
 
@@ -59,6 +59,13 @@ class MeasuredState:
     q: np.ndarray            # (7,) arm joint angles, rad
     p_world_ee: np.ndarray   # (3,) m
     R_world_ee: np.ndarray   # (3, 3)
+
+
+@dataclass(frozen=True)
+class CheckedState(MeasuredState):
+    """A measured state checked where it entered the process, once: finite float arrays of the sizes
+    above, R_world_ee on SO(3) (the planner's ``mmpc.planner.feedback.measured_state``). ``Nmpc``
+    does not check it again; any other ``MeasuredState`` it checks itself."""
 
 
 @dataclass(frozen=True)
@@ -495,6 +502,9 @@ def measured_R(measured: MeasuredState) -> np.ndarray:
 
 def _state(measured: MeasuredState) -> np.ndarray | None:
     """x_hat = [p_world_ee, f(R_world_ee), q, yaw] (the prediction state, eq. 11), or None if invalid."""
+    if isinstance(measured, CheckedState):   # checked at the process's boundary: not again
+        return np.concatenate([measured.p_world_ee, measured.R_world_ee.reshape(9, order="F"), measured.q,
+                               measured.base_pose[2:3]])
     try:
         p = np.asarray(measured.p_world_ee, float).reshape(3)
         R = measured_R(measured)

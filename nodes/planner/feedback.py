@@ -4,7 +4,7 @@
 process: finite numbers of the right sizes, and the orientation as the paper's 9-vector
 theta = f(R_world_ee) (eq. 4, the columns of R stacked) made a rotation matrix, projected onto
 SO(3) (an estimator's R is a rotation up to rounding; one far from it is refused). From there
-on the planner and the NMPC use that R.
+on the planner and the NMPC use that R: it is a ``CheckedState``, which ``Nmpc`` does not check again.
 
 :class:`LatencyCompensation` (realtime): the plant applies a command only when it arrives (the
 solve plus the transport after the state's stamp) and runs the previous one until then, so
@@ -24,7 +24,7 @@ import numpy as np
 from mmpc.model.metrics import integrate_base_pose
 from mmpc.model.pose import vec9
 from mmpc.model.robot import RobotModel
-from mmpc.nmpc.controller import MeasuredState
+from mmpc.nmpc.controller import CheckedState, MeasuredState
 
 __all__ = ["StateSnapshot", "measured_state", "LatencyCompensation", "LATENCY_WINDOW"]
 
@@ -48,7 +48,7 @@ class StateSnapshot:
                    np.asarray(p_world_ee, float), vec9(np.asarray(R_world_ee, float)))
 
 
-def measured_state(state: StateSnapshot, rotation_tolerance: float) -> MeasuredState | str:
+def measured_state(state: StateSnapshot, rotation_tolerance: float) -> CheckedState | str:
     """The snapshot as the NMPC's measured state (R on SO(3)), or why it cannot be one.
 
     On the command's path, so kept lean: the estimator's R is a rotation up to rounding, and
@@ -77,7 +77,7 @@ def measured_state(state: StateSnapshot, rotation_tolerance: float) -> MeasuredS
         R = U @ Vt  # = project_so3(M) when det(M) > 0
         if not dev <= rotation_tolerance or S[2] <= 0.0 or np.linalg.det(R) <= 0.0:
             return f"state orientation is not a rotation (||R^T R - I|| = {dev:.3g})"
-    return MeasuredState(base_pose=base_pose, q=q, p_world_ee=p, R_world_ee=R)
+    return CheckedState(base_pose=base_pose, q=q, p_world_ee=p, R_world_ee=R)
 
 
 class LatencyCompensation:
@@ -121,4 +121,6 @@ class LatencyCompensation:
         p0, R0 = self.robot.fk_world_ee(base0, q0)
         p1, R1 = self.robot.fk_world_ee(base1, q1)
         R = (R1 @ R0.T) @ measured.R_world_ee
-        return MeasuredState(base_pose=base1, q=q1, p_world_ee=measured.p_world_ee + (p1 - p0), R_world_ee=R), dt
+        # finite and on SO(3) when the measured state and the last command are (both checked once)
+        moved = type(measured)(base_pose=base1, q=q1, p_world_ee=measured.p_world_ee + (p1 - p0), R_world_ee=R)
+        return moved, dt
