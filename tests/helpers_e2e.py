@@ -1,23 +1,56 @@
-"""Reading a run's MCAP log with an independent reader (rosbags), for the end-to-end tests.
+"""The end-to-end tests' helpers: a shipped launch file started on a port of its own, and its MCAP
+log read with an independent reader (rosbags).
 
 Nothing here uses the project's report module: the tests compare its table with what these
 functions compute on their own from the same file.
 """
 from __future__ import annotations
 
+import contextlib
+import json
+import signal
+import subprocess
 from collections import defaultdict
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 from rosbags.highlevel import AnyReader
 
 from mmpc.msgs import topics
+from mmpc.paths import LAUNCH_DIR
+from mmpc.runtime.processes import free_port, mmpc_command
 
 # what a run of the full stack must have recorded: every topic its nodes publish (the table's
 # publisher column), plus events and diagnostics; not `reference` (a user's) nor bench topics
 STACK_KINDS = ("plant", "estimator", "planner")
 EXPECTED_TOPICS = {t.ros_name: t.type for t in topics.TOPICS.values()
                    if t.publisher in STACK_KINDS or t.name in ("events", "diagnostics")}
+
+
+def launch_argv(launch_file: str, sets: dict[str, str]) -> tuple[str, list[str]]:
+    """(router endpoint, argv) of ``mmpc launch`` of a shipped launch file on a free local port, with
+    ``--set KEY=VALUE`` for each item of ``sets`` (values as JSON)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sets = {"router.endpoint": json.dumps(endpoint), **sets}
+    return endpoint, mmpc_command("launch", str(LAUNCH_DIR / launch_file),
+                                  *[a for k, v in sets.items() for a in ("--set", f"{k}={v}")])
+
+
+@contextlib.contextmanager
+def running(argv: list[str], log: Path, stop_timeout_s: float = 90.0) -> Iterator[subprocess.Popen]:
+    """The stack of ``argv`` in the background, its output in ``log``; on leaving, SIGINT (and a kill
+    if it has not ended ``stop_timeout_s`` later)."""
+    with open(log, "w") as f:
+        proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        try:
+            yield proc
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=stop_timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
 
 
 def read_log(path: Path) -> dict[str, list]:

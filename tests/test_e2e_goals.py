@@ -7,15 +7,13 @@ judged on its own, against the plant's ground truth, with the errors computed he
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 
 import numpy as np
 import pytest
 
-from helpers_e2e import log_tail, read_log, rot_from_quaternion, rot_zyx
-from mmpc.paths import LAUNCH_DIR
-from mmpc.runtime.processes import free_port, mmpc_command
+from helpers_e2e import launch_argv, log_tail, read_log, rot_from_quaternion, rot_zyx, running
+from mmpc.runtime.processes import mmpc_command
 from mmpc.runtime.testing import TestSession
 from mmpc.tools.report import load_run, summarize
 
@@ -35,35 +33,22 @@ def _errors(msg, pose) -> tuple[float, float]:
 @pytest.fixture(scope="module")
 def stack_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("goals")
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     mcap, log = out / "goals.mcap", out / "goals.log"
-    sets = {"router.endpoint": json.dumps(endpoint), "stop_on_event": "[]",
-            "nodes.logger.params.out": json.dumps(str(mcap)), "nodes.plant.params.stop_after_s": "400.0",
-            "nodes.planner.params.goal.p_world_m": json.dumps(GOAL_A[:3]),
-            "nodes.planner.params.goal.zyx_rad": json.dumps(GOAL_A[3:])}
-    argv = mmpc_command("launch", str(LAUNCH_DIR / "scenario_3.yaml"), *[a for k, v in sets.items() for a in ("--set", f"{k}={v}")])
+    endpoint, argv = launch_argv("scenario_3.yaml", {
+        "stop_on_event": "[]", "nodes.logger.params.out": json.dumps(str(mcap)), "nodes.plant.params.stop_after_s": "400.0",
+        "nodes.planner.params.goal.p_world_m": json.dumps(GOAL_A[:3]),
+        "nodes.planner.params.goal.zyx_rad": json.dumps(GOAL_A[3:])})
     results = {}
-    with open(log, "w") as f:
-        proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        try:
-            session = TestSession(endpoint, "mm0")
-            try:
-                session.subscribe("events")
-                session.wait_for("events", 240.0, lambda rx: rx.msg.data.startswith("converged ")
-                                 and rx.msg.data.endswith("goal=0"))
-            finally:
-                session.close()
-            goal = lambda *a, timeout=240: subprocess.run(  # noqa: E731
-                mmpc_command("goal", "--connect", endpoint, *a), capture_output=True, text=True, timeout=timeout)
-            results["B"] = goal("--timeout-s", "200", "--", *[repr(float(v)) for v in GOAL_B])
-            results["box"] = goal("--timeout-s", "30", "--", "0.3", "0.9", "1.6", "0", "0", "0")
-            results["bad"] = goal("--", "0.3", "0.9", "oops", "0", "0", "0", timeout=60)
-        finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=90)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+    with running(argv, log):
+        with TestSession(endpoint, "mm0") as session:
+            session.subscribe("events")
+            session.wait_for("events", 240.0, lambda rx: rx.msg.data.startswith("converged ")
+                             and rx.msg.data.endswith("goal=0"))
+        goal = lambda *a, timeout=240: subprocess.run(  # noqa: E731
+            mmpc_command("goal", "--connect", endpoint, *a), capture_output=True, text=True, timeout=timeout)
+        results["B"] = goal("--timeout-s", "200", "--", *[repr(float(v)) for v in GOAL_B])
+        results["box"] = goal("--timeout-s", "30", "--", "0.3", "0.9", "1.6", "0", "0", "0")
+        results["bad"] = goal("--", "0.3", "0.9", "oops", "0", "0", "0", timeout=60)
     return mcap, log, results
 
 

@@ -12,17 +12,14 @@
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 
 import numpy as np
 import pytest
 
-from helpers_e2e import log_tail, read_log, stamp_ns
+from helpers_e2e import launch_argv, log_tail, read_log, running, stamp_ns
 from mmpc.model.pose import rot_zyx
 from mmpc.msgs.trajectory import path_msg
-from mmpc.paths import LAUNCH_DIR
-from mmpc.runtime.processes import free_port, mmpc_command
 from mmpc.runtime.testing import TestSession
 from mmpc.tools.report import write_report
 from mmpc.tools.tracking import tracking_summary
@@ -33,10 +30,8 @@ P0 = np.array([0.7023, 0.0, 0.6632])      # the tracking files' start (tool down
 
 
 def _launch(out, name, sets: dict, launch_file: str = "track_circle.yaml"):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
     mcap, log = out / f"{name}.mcap", out / f"{name}.log"
-    sets = {"router.endpoint": json.dumps(endpoint), "nodes.logger.params.out": json.dumps(str(mcap)), **sets}
-    argv = mmpc_command("launch", str(LAUNCH_DIR / launch_file), *[a for k, v in sets.items() for a in ("--set", f"{k}={v}")])
+    endpoint, argv = launch_argv(launch_file, {"nodes.logger.params.out": json.dumps(str(mcap)), **sets})
     return endpoint, mcap, log, argv
 
 
@@ -80,29 +75,17 @@ def test_a_trajectory_on_the_topic_is_checked_taken_and_reached(tmp_path):
     t = np.array([0.0, 4.0, 8.0]) * 1e9                               # relative: from the next instant
     line = P0 + np.outer([0.0, 0.5, 1.0], [0.0, 0.2, 0.0])             # 0.2 m to the left in 8 s
     too_high = P0 + np.outer([0.0, 0.5, 1.0], [0.0, 0.0, 0.9])         # up to z = 1.56 m: out of the box
-    with open(log, "w") as f:
-        proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        try:
-            session = TestSession(endpoint, "mm0")
-            try:
-                session.subscribe("events")
-                session.wait_for_node("planner", timeout=120.0)
-                session.wait_for("events", 120.0, lambda rx: rx.msg.data.startswith("goal "))
-                session.publish("trajectory", path_msg(t.astype(np.int64), too_high, [R] * 3))
-                rejected = session.wait_for("events", 60.0, lambda rx: rx.msg.data.startswith("trajectory_rejected "))
-                session.publish("trajectory", path_msg(t.astype(np.int64), line, [R] * 3))
-                taken = session.wait_for("events", 60.0, lambda rx: rx.msg.data.startswith("trajectory ")
-                                         and rx.msg.data.endswith("goal=1"))
-                session.wait_for("events", 200.0, lambda rx: rx.msg.data.startswith("converged ")
+    with running(argv, log), TestSession(endpoint, "mm0") as session:
+        session.subscribe("events")
+        session.wait_for_node("planner", timeout=120.0)
+        session.wait_for("events", 120.0, lambda rx: rx.msg.data.startswith("goal "))
+        session.publish("trajectory", path_msg(t.astype(np.int64), too_high, [R] * 3))
+        rejected = session.wait_for("events", 60.0, lambda rx: rx.msg.data.startswith("trajectory_rejected "))
+        session.publish("trajectory", path_msg(t.astype(np.int64), line, [R] * 3))
+        taken = session.wait_for("events", 60.0, lambda rx: rx.msg.data.startswith("trajectory ")
                                  and rx.msg.data.endswith("goal=1"))
-            finally:
-                session.close()
-        finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=90)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        session.wait_for("events", 200.0, lambda rx: rx.msg.data.startswith("converged ")
+                         and rx.msg.data.endswith("goal=1"))
     assert "leaves the OCP's end-effector box" in rejected.msg.data and "z=1.4" in rejected.msg.data, rejected.msg.data
     assert "3 waypoints, cubic, 8 s x 1" in taken.msg.data
     data = read_log(mcap)

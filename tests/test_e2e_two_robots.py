@@ -14,10 +14,8 @@ import subprocess
 import pytest
 from mcap.reader import make_reader
 
-from helpers_e2e import final_errors, log_tail, read_log
+from helpers_e2e import final_errors, launch_argv, log_tail, read_log
 from mmpc.model.scenarios import load_scenarios
-from mmpc.paths import LAUNCH_DIR
-from mmpc.runtime.processes import free_port, mmpc_command
 
 pytestmark = pytest.mark.slow
 
@@ -28,9 +26,7 @@ ROBOTS = {"mm0": 3, "mm1": 5}
 def two(tmp_path_factory):
     out = tmp_path_factory.mktemp("two")
     mcap, log = out / "two.mcap", out / "two.log"
-    sets = {"router.endpoint": json.dumps(f"tcp/127.0.0.1:{free_port()}"),
-            "nodes.logger.params.out": json.dumps(str(mcap))}
-    argv = mmpc_command("launch", str(LAUNCH_DIR / "two_robots.yaml"), *[a for k, v in sets.items() for a in ("--set", f"{k}={v}")])
+    _, argv = launch_argv("two_robots.yaml", {"nodes.logger.params.out": json.dumps(str(mcap))})
     with open(log, "w") as f:
         code = subprocess.run(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, timeout=900).returncode
     return mcap, log, code

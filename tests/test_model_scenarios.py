@@ -85,7 +85,8 @@ scenarios:
     (GOOD.replace("    initial_q", "    q0"), "missing keys ['initial_q'], unknown keys ['q0']"),
     (GOOD.replace("paper", "tall"), "robot_variant: expected one of"),
     (GOOD + "extra: 1\n", "expected exactly the keys"),
-    ("scenarios: [", "not valid YAML"),
+    ("scenarios: [", "invalid YAML"),
+    ("- 1\n", "expected a mapping at the top"),
 ])
 def test_bad_files_give_one_line_errors(tmp_path, text, fragment):
     path = _write(tmp_path, text)

@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from mmpc.config import load_yaml
 from mmpc.errors import ConfigError
 from mmpc.model.pose import rot_from_quat, zyx_from_rot
 from mmpc.model.variants import VARIANTS, check_variant
@@ -102,13 +103,8 @@ class GoalSet:
         from mmpc.model.scenarios import parse_number
 
         path = Path(path)
-        try:
-            doc = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise ConfigError(f"{path}: cannot read the goal file ({exc.strerror})") from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
-        if not isinstance(doc, dict) or not isinstance(doc.get("goals"), list) or not doc["goals"]:
+        doc = load_yaml(path)
+        if not isinstance(doc.get("goals"), list) or not doc["goals"]:
             raise ConfigError(f"{path}: expected a mapping with a non-empty list 'goals'")
         variant = doc.get("variant", "paper")
         try:

@@ -28,8 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
-
+from mmpc.config import load_yaml
 from mmpc.errors import ConfigError
 from mmpc.model.pose import rot_zyx
 from mmpc.model.variants import DEFAULT_VARIANT, VARIANTS
@@ -107,13 +106,8 @@ class Scenario:
 def load_scenarios(path: str | Path | None = None, variant: str = DEFAULT_VARIANT) -> dict[int, Scenario]:
     """Read the scenario table (default: the stored one of ``variant``); ConfigError on a bad file."""
     path = Path(path) if path is not None else scenario_file(variant)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the scenario file ({exc.strerror})") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
-    if not isinstance(doc, dict) or set(doc) != {"robot_variant", "scenarios"}:
+    doc = load_yaml(path)
+    if set(doc) != {"robot_variant", "scenarios"}:
         keys = sorted(doc) if isinstance(doc, dict) else type(doc).__name__
         raise ConfigError(f"{path}: expected exactly the keys robot_variant and scenarios, got {keys}")
     robot_variant = doc["robot_variant"]
