@@ -1,8 +1,10 @@
-"""A real-time run of scenario 1 through the whole stack: every solve within tau, converged (slow).
+"""Real-time runs through the whole stack: every solve within tau, converged (slow).
 
-With the paper's OCP (``collision_avoidance: false``): scenario 1's tool-up goal cannot be
-reached without the arm passing through the chassis (README, "The robot's body"); the
-collision-aware stack in real time is tested on a reachable goal in tests/test_e2e_collisions.py.
+``launch_configs/realtime.yaml`` (scenario 1 as shipped) on scenario 3, with the paper's OCP
+(``collision_avoidance: false``): a real-time run lasts its simulated time, and 3 converges in
+20 s where 1 takes 75 s (1 in real time is a benchmark: ``mmpc scenarios --only 1 --mode
+realtime``); the collision-aware stack in real time is tested on a reachable goal in
+tests/test_e2e_collisions.py.
 
 The plant paces physics to the wall clock and the planner answers each state as it comes, so
 here (unlike lockstep) the solver's latency acts on the robot. Deadline misses are the
@@ -28,12 +30,12 @@ pytestmark = pytest.mark.slow
 
 def test_realtime_run_meets_every_deadline_and_converges(tmp_path):
     (r,) = run_scenarios([RunRequest("realtime", LAUNCH_DIR / "realtime.yaml")], tmp_path, figures=False,
-                         progress=sys.stdout, extra_sets=["nodes.planner.params.nmpc.collision_avoidance=false"])
+                         progress=sys.stdout, extra_sets=["scenario=3", "nodes.planner.params.nmpc.collision_avoidance=false"])
     assert r.timing == "realtime" and r.exit_code == 0, log_tail(r.log)
     assert r.stop.startswith("converged"), log_tail(r.log)
     with open(r.mcap, "rb") as f:
         run_meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "mmpc.run")
-    assert run_meta["timing"] == "realtime" and json.loads(run_meta["scenario_json"])["id"] == 1
+    assert run_meta["timing"] == "realtime" and json.loads(run_meta["scenario_json"])["id"] == 3
 
     log = read_log(r.mcap)
     stats = [m for _, m in log["/solver_stats"]]
@@ -43,7 +45,7 @@ def test_realtime_run_meets_every_deadline_and_converges(tmp_path):
     # det(J J^T) below eps (Status.SINGULAR_STEP: a safety check, not a missed deadline)
     assert all(m.status in (Status.SOLVED, Status.SINGULAR_STEP) for m in stats), \
         [(m.status, m.status_text) for m in stats if m.status != Status.SOLVED]
-    e_p, e_theta = final_errors(log, load_scenarios()[1].reference_pose_zyx)
+    e_p, e_theta = final_errors(log, load_scenarios()[3].reference_pose_zyx)
     assert e_p < 1e-3 and e_theta < 1e-5 and r.summary["converged"]
 
 

@@ -1,12 +1,16 @@
-"""The paper's eight scenarios through the whole multiprocess stack, in lockstep (slow).
+"""The paper's scenarios through the whole multiprocess stack, in lockstep (slow).
 
-One module fixture runs ``mmpc scenarios``' engine over launch_configs/scenario_1..8.yaml
+One module fixture runs ``mmpc scenarios``' engine over three of launch_configs/scenario_1..8.yaml
 (router, logger, planner, estimator, plant: each its own process) with the paper's OCP, i.e.
 ``collision_avoidance: false`` (the documented switch), then every scenario is checked on its
 own log, read with rosbags (not the project's report module) as well as through the runner's
-table: all eight converge, as in the paper, and the plant's contact count shows what that costs
+table: each converges, as in the paper, and the plant's contact count shows what that costs
 (the arm passes through the chassis). The collision-aware default is tested in
 tests/test_e2e_collisions.py.
+
+The three are the ones that test different things (``SWEEP``); all eight are a benchmark, not a
+test: ``mmpc scenarios --set nodes.planner.params.nmpc.collision_avoidance=false``, its table in
+the README.
 """
 from __future__ import annotations
 
@@ -17,25 +21,31 @@ import pytest
 from helpers_e2e import (EXPECTED_TOPICS, final_errors, log_tail, plant_violation_episodes, read_log, stamp_ns,
                          time_ns)
 from mmpc.model.scenarios import load_scenarios
-from mmpc.tools.scenarios import SCENARIO_IDS, requests_for, run_scenarios
+from mmpc.tools.scenarios import requests_for, run_scenarios
 
 pytestmark = pytest.mark.slow
 
 TIME_LIMIT_S = 180.0  # simulated
 POS_TOL_M, ORI_TOL = 1e-3, 1e-5  # the paper's thresholds, judged at the plant (ground truth)
 PAPER_OCP = "nodes.planner.params.nmpc.collision_avoidance=false"
+#: 1: a half turn about z (the half-turn seed) to a tool-up goal, the arm through the chassis;
+#: 3: a quarter turn about y (tool horizontal), the shortest run (20 s); 7: the tool-up goal by
+#: translation alone, q2 on its stop on the way (it parked 0.9 mm short before the OCP's joint
+#: limits were backed off: NmpcConfig.joint_limit_margin_rad), the longest (147 s). 2, 4, 5, 6
+#: and 8 are more of the same kinds: quarter and half turns about one axis.
+SWEEP = (1, 3, 7)
 
 
 @pytest.fixture(scope="module")
 def eight(tmp_path_factory):
     out = tmp_path_factory.mktemp("scenarios")
-    results = run_scenarios(requests_for(), out, mode="lockstep", time_limit_s=TIME_LIMIT_S,
+    results = run_scenarios(requests_for(only=list(SWEEP)), out, mode="lockstep", time_limit_s=TIME_LIMIT_S,
                             pos_tol_m=POS_TOL_M, ori_tol=ORI_TOL, progress=sys.stdout,
                             extra_sets=[PAPER_OCP])
     return out, {r.name: r for r in results}
 
 
-@pytest.mark.parametrize("scenario_id", SCENARIO_IDS)
+@pytest.mark.parametrize("scenario_id", SWEEP)
 def test_scenario_converges(eight, scenario_id):
     _, results = eight
     r = results[f"scenario_{scenario_id}"]

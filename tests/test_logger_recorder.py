@@ -145,6 +145,7 @@ def test_sequence_gaps_and_reordering_are_counted(tmp_path):
         for i, (gid, s) in enumerate(sent):
             rec.record("mmpc/mm0/events", enc, codec.Attachment(s, i, gid).to_bytes(), payload, i + 1)
         loss = {s.gid: s for s in rec.loss()}
+        assert rec.take_new_losses() == (8, 0) and rec.take_new_losses() == (0, 0)   # reported once
     assert (loss[gid_a.hex()].lost, loss[gid_a.hex()].out_of_order, loss[gid_a.hex()].received) == (5, 0, 5)
     assert (loss[gid_b.hex()].lost, loss[gid_b.hex()].out_of_order) == (3, 1)
     with open(tmp_path / "g.mcap", "rb") as f:
@@ -180,7 +181,7 @@ def test_samples_without_a_schema_are_counted_not_written(tmp_path):
         rec.record("mmpc/mm0/events", codec.encoding_for("std_msgs/msg/String"), None, events, 7)
         rec.record("mmpc/mm0/events", codec.encoding_for("std_msgs/msg/Int32"), None, b"\x00\x01\x00\x00\x01\x00\x00\x00", 8)
         assert rec.stray == {"/custom/thing unknown_type": 1, "/raw no_type": 1, "/events type_mismatch": 1}
-        assert rec.messages == 1
+        assert rec.messages == 1 and rec.take_new_losses() == (0, 3)
         # a stray sample is no gap in its publisher's sequence
         att = lambda seq: codec.Attachment(seq, seq, b"s" * 16).to_bytes()  # noqa: E731
         rec.record("mmpc/mm0/events", codec.encoding_for("std_msgs/msg/String"), att(1), events, 9)

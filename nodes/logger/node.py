@@ -115,8 +115,6 @@ class LoggerNode(Node):
                                      loss_period_s=p.loss_period_s, fsync=p.fsync, namespaced=len(robots) > 1)
         self._urdf_recorded = bool(urdf_text)
         self._urdf_key = self.layout.key(topics.topic(_URDF_KEY_NAME))
-        self._last_lost = 0
-        self._last_stray = 0
         self.skipped_non_put = 0
         session = self._session()
         prefix = self.layout.prefix()
@@ -234,8 +232,7 @@ class LoggerNode(Node):
             if s.lost or s.out_of_order:
                 values[f"{s.topic} {s.gid[:8]}"] = f"received={s.received} lost={s.lost} out_of_order={s.out_of_order}"
         stray = sum(rec.stray.values())
-        level = diag.WARN if lost > self._last_lost or stray > self._last_stray else diag.OK
-        self._last_lost, self._last_stray = lost, stray
+        level = diag.WARN if any(rec.take_new_losses()) else diag.OK   # new since the last report
         self.report("recording", level, f"{rec.messages} messages, {lost} lost, {stray} stray", values)
 
     def on_stop(self) -> None:

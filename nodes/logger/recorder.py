@@ -216,6 +216,7 @@ class McapRecorder:
         self.bytes_in = 0  # payload bytes recorded
         self.foreign_attachments = 0
         self.stray: dict[str, int] = {}  # "<topic> <reason>" -> samples not written
+        self._new_lost = self._new_stray = 0  # since take_new_losses()
         self.closed = False
         self._write_run_metadata()
 
@@ -238,7 +239,7 @@ class McapRecorder:
             stream = self._streams.get((key, att.gid))
             if stream is None:
                 stream = self._streams[(key, att.gid)] = StreamLoss(key, topic, att.gid.hex())
-            stream.update(att.sequence_number)
+            self._new_lost += stream.update(att.sequence_number)
             self._loss_dirty = True
         channel = self._channels.get(topic)
         if channel is None:
@@ -296,6 +297,12 @@ class McapRecorder:
         self._writer.add_metadata(name, data)
         self._file.sync()
 
+    def take_new_losses(self) -> tuple[int, int]:
+        """(samples lost, stray samples) since the last call: what the node reports at once."""
+        out = (self._new_lost, self._new_stray)
+        self._new_lost = self._new_stray = 0
+        return out
+
     def loss(self) -> list[StreamLoss]:
         """Current loss counts, one entry per publisher stream."""
         return list(self._streams.values())
@@ -321,6 +328,7 @@ class McapRecorder:
     def _count_stray(self, topic: str, reason: str) -> None:
         what = f"{topic} {reason}"
         self.stray[what] = self.stray.get(what, 0) + 1
+        self._new_stray += 1
         self._loss_dirty = True
 
     def _register_channel(self, topic: str, key: str, encoding: str) -> tuple[int, str] | None:
