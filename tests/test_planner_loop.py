@@ -1,11 +1,12 @@
-"""Scenario 1 through the whole multiprocess loop: router, plant, estimator, planner, in lockstep.
+"""Scenario 3 through the whole multiprocess loop: router, plant, estimator, planner, in lockstep.
 
 The plant (PyBullet) publishes its measurements at each control instant k tau and waits for
 the command answering them; the estimator turns them into ``robot_state``; the planner
 answers. The run must converge, by the planner's own criterion (position error below 1 mm,
 E^theta below 1e-5, held for its hold time), within 180 s of simulated time; every command
 the plant received must lie in U, and the plant's ground truth must agree with the estimate
-the planner converged on.
+the planner converged on. (Scenario 3 of the paper's OCP converges in 20 s of simulated time;
+scenario 1's 75 s through the stack are tests/test_e2e_scenarios.py's.)
 """
 from __future__ import annotations
 
@@ -23,13 +24,13 @@ ROBOT = cached_robot("paper")
 SIM_LIMIT_S = 180.0
 
 
-def test_scenario_1_converges_through_the_multiprocess_loop(start_node, test_session):
+def test_scenario_3_converges_through_the_multiprocess_loop(start_node, test_session):
     for t in ("events", "cmd", "solver_stats", "ground_truth/ee_pose"):
         test_session.subscribe(t)
-    scenario = 1
+    scenario = 3
     s = load_scenarios()[scenario]
     # the planner first: its solver is built before the plant's instant 0 (the plant waits for it)
-    # the paper's OCP: scenario 1's tool-up goal is reached only through the chassis (README)
+    # the paper's OCP (with the collision rows 3 converges at 61 s: tests/test_e2e_collisions.py)
     start_node("planner", params={"scenario": scenario, "nmpc": {"collision_avoidance": False}}, timing="lockstep",
                ready_timeout_s=900.0)
     start_node("estimator", timing="lockstep")
