@@ -321,7 +321,8 @@ class Nmpc:
     def _safe_step(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray,
                    text: str) -> tuple[np.ndarray, float, Status, str]:
         """The largest fraction of the command that keeps (15e) and makes no contact at the next
-        instant (a backtracking line search on the first control), or the reason none does.
+        instant (a backtracking line search on the first control), else its base twist alone with
+        the arm held (when that makes no contact and keeps the box), or the reason none does.
 
         Near a start just above the singularity threshold the linearised det(J J^T) is a poor
         guide over a whole period: the full first control of a far goal can cross the threshold
@@ -336,7 +337,26 @@ class Nmpc:
                 why = Status.COLLISION_STEP, f"command would make a contact at the next instant ({hit})"
                 continue
             return u, alpha, Status.SOLVED, text if alpha == 1.0 else f"{text}; first control scaled by {alpha:g} ({why[1]})"
+        # The base's twist alone, the arm held: det(J J^T) depends on q only, so this keeps (15e)
+        # exactly. Why (pedestal goals 31 and 43, issue 18): far from the goal the arm, stretched to
+        # the elbow's singular set, is planned across it between the OCP's substeps while the base
+        # drives at full speed; every fraction of that crosses, the zero command leaves the state and
+        # so the next plan as they were, and the robot froze 1.6 m from the goal for good.
+        base_only = np.concatenate([u_cmd[UI.u], np.zeros(NU - 3)])
+        if np.any(base_only[UI.u] != 0.0) and self._step_collides(x_hat, measured, base_only) is None \
+                and self._step_keeps_box(x_hat, measured, base_only):
+            return base_only, 0.0, Status.SOLVED, f"{text}; the base's twist only, the arm held ({why[1]})"
         return u_cmd, 0.0, why[0], why[1]
+
+    def _step_keeps_box(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray) -> bool:
+        """Does the end effector stay in the OCP's backed-off box (15c) at the next instant (exact
+        base integration and FK), or at least not move further out of it?"""
+        ocp = self.ocp
+        base1 = integrate_base_pose(np.asarray(measured.base_pose, float), u_cmd[UI.u], self.config.tau_s)
+        p1, _ = self.robot.fk_world_ee(base1, x_hat[XI.q] + self.config.tau_s * u_cmd[UI.qdot])
+        p0 = x_hat[XI.p]
+        out = lambda p: np.maximum(ocp.box_lower_m - p, 0.0) + np.maximum(p - ocp.box_upper_m, 0.0)  # noqa: E731
+        return bool(np.all(out(p1) <= out(p0) + 1e-9))
 
     def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
         """Does the command keep det(J J^T) >= singularity_check_factor * eps at the next instant?
