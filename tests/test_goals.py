@@ -200,7 +200,8 @@ def test_each_run_gets_one_outcome_from_its_evidence():
     assert set(kinds) <= set(FAILURE_KINDS)
     text = table_text(runs)
     assert "3 of 10 goals converged" in text                                   # converged counts the truth
-    assert "- goal 10 (from scenario 3): **violation**" in text and "plant violations: manipulability 2 (worst det 7.8e-07)" in text
+    assert "- goal 10 (from scenario 3): **violation**" in text
+    assert "plant violations: manipulability 2 (worst 7.8e-07 det beyond its bound)" in text
     assert "- goal 1 " not in text and "- goal 2 (from scenario 3): **contact**" in text
     assert "e_p halving every 40 s over the last 30 s," in text                 # no final error: no estimate
     assert "e_p halving every 30 s over the last 30 s (at that rate within 1 mm about 60 s later)" in text   # 4 mm: 2 halvings

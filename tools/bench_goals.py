@@ -297,7 +297,7 @@ class GoalRun:
             worst = {k.split(".")[1]: (k.split(".")[2], v) for k, v in (self.violations_detail or {}).items()
                      if k.split(".")[-1].startswith("worst")}
             parts.append("plant violations: " + ", ".join(
-                f"{name} {n:g}" + (f" (worst {worst[name][0][6:]} {worst[name][1]:.3g})" if name in worst else "")
+                f"{name} {n:g}" + (f" (worst {worst[name][1]:.3g} {worst[name][0][6:]} beyond its bound)" if name in worst else "")
                 for name, n in episodes.items() if n))
         if self.active_at_end:
             parts.append(f"at the end: {', '.join(self.active_at_end)}")

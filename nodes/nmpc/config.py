@@ -88,6 +88,14 @@ class NmpcConfig:
                                      plant between samples of 1.7e-6; README). 2 mrad keeps a dip
                                      between two samples within a factor 1.25 (log det moves about
                                      1 per 4-5 mrad there), under the factor 1.5 to eps
+      singularity_check_brake_s      ... and a command must leave the arm, were it stopped at the
+                                     next instant (the zero command, the last fallback), at det(J J^T)
+                                     >= eps through its drives' braking: at q + (tau + t) qdot,
+                                     0 < t <= this (or no lower than now). The torque-limited drives
+                                     run on by up to 10 ms of their speed when stopped (PyBullet,
+                                     measured); near the elbow's singular set 1.2 mrad of it took
+                                     det from 2 eps to 0.96 eps (paper goal 23 of random_1.yaml,
+                                     README). 0: not checked
       soft_constraints               the state rows (box, (15e), collisions) with slacks and an
                                      exact L1 penalty, so every QP is feasible (issue 18); U and
                                      the joint limits stay hard. False: all hard, the box as bounds
@@ -172,6 +180,7 @@ class NmpcConfig:
     singularity_form: Literal["det", "log_det"] = "log_det"
     singularity_check_factor: float = 1.5
     singularity_check_step_rad: float = 0.002
+    singularity_check_brake_s: float = 0.015
     soft_constraints: bool = True
     penalty_box: float = 100.0
     penalty_singularity: float = 100.0
@@ -218,6 +227,8 @@ class NmpcConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise bad(name, "a finite number > 0")
+        if not (isinstance(self.singularity_check_brake_s, (int, float)) and 0.0 <= self.singularity_check_brake_s < self.tau_s):
+            raise bad("singularity_check_brake_s", "a number in [0, tau_s)")
         for name in ("horizon", "rti_iterations", "qp_max_iter", "max_iter", "singularity_substeps", "collision_substeps",
                      "collision_rows_self", "collision_rows_world", "collision_rows_footprint", "rti_line_search_steps"):
             v = getattr(self, name)
