@@ -102,6 +102,7 @@ GOAL_23_COMMANDS = [  # (state's t s, base twist, joint speeds rad/s)
     (3.75, (0.0, 0.0762, 0.0), (-0.354759, 0.008962, 0.214302, -0.292753, 0.385997, -0.184958, -0.5)),
     (3.90, (0.0, 0.0762, 0.0), (-0.340956, -0.149111, 0.156654, -0.5, 0.342808, -0.499352, -0.5)),
 ]
+GOAL_23_BASE_390 = (1.871201, -1.752329, -2.5e-05)   # the estimator's, as the planner saw it
 GOAL_23_Q_390 = (-0.05638, -0.996487, -0.816236, 0.314846, 0.900957, -1.07838, -1.631104)
 
 
@@ -149,9 +150,11 @@ def test_a_command_that_lands_on_the_bound_at_full_speed_must_leave_room_for_the
     x_hat = np.zeros(NX)
     x_hat[XI.q] = q0
     u = np.concatenate([GOAL_23_COMMANDS[-1][1], qdot])
-    assert not nmpc._step_keeps_manipulability(x_hat, u)     # refused now: no room to stop
-    alpha = next(a for a in nmpc.STEP_FRACTIONS if nmpc._step_keeps_manipulability(x_hat, a * u))
-    assert alpha == 0.5
+    assert nmpc._step_keeps_manipulability(x_hat, u)         # the path check passes it, as before
+    assert not nmpc._stop_keeps_manipulability(x_hat, u)     # refused now: no room to stop
+    r = nmpc._safe_step(x_hat, _measured(robot, GOAL_23_BASE_390, q0), u, "solved")
+    alpha = r[1]
+    assert alpha == 0.5 and np.allclose(r[0], alpha * u), r[3]   # the command halved
     scaled = [c[1:] for c in GOAL_23_COMMANDS[:-1]] + [(alpha * u[:3], alpha * qdot), zero]
     qs = _replay_on_the_plant(robot, scaled)
     assert min(robot.manipulability(q) for q in qs[(len(GOAL_23_COMMANDS) - 1) * steps:]) >= eps

@@ -152,13 +152,6 @@ class Nmpc:
         K = M * max(1, math.ceil(reach_rad / config.singularity_check_step_rad / M))
         self._path_s = np.arange(1, K) / K                       # strictly inside the period
         self._sing_path = ocp.sx.singularity.map(K - 1) if K > 1 else None
-        # ... and the points of a stop at the next instant, the drives braking (_stop_keeps_manipulability)
-        brake_s = config.singularity_check_brake_s
-        J = max(1, math.ceil(brake_s * float(np.max(ocp.qdot_max_rad_s)) / config.singularity_check_step_rad))
-        self._stop_t_s = brake_s * np.arange(1, J + 1) / J
-        self._sing_stop = ocp.sx.singularity.map(J) if brake_s > 0.0 else None
-        eps = config.eps_manipulability       # the plant's threshold, in the units of the (15e) function
-        self._c_eps = float(np.log(eps)) if config.singularity_form == "log_det" else eps
         #: CPU s of the last solve's parts (broad phase, the backend's PROFILE_KEYS, the next-instant
         #: checks of _safe_step); ``mmpc bench --profile`` tabulates them
         self.profile: dict[str, float] = {}
@@ -340,6 +333,9 @@ class Nmpc:
             if not self._step_keeps_manipulability(x_hat, u):
                 why = Status.SINGULAR_STEP, "command would take det(J J^T) below the OCP's threshold at the next instant"
                 continue
+            if not self._stop_keeps_manipulability(x_hat, u):
+                why = Status.SINGULAR_STEP, "a stop after the command would leave det(J J^T) below eps (drives braking)"
+                continue
             if (hit := self._step_collides(x_hat, measured, u)) is not None:
                 why = Status.COLLISION_STEP, f"command would make a contact at the next instant ({hit})"
                 continue
@@ -365,6 +361,32 @@ class Nmpc:
         out = lambda p: np.maximum(ocp.box_lower_m - p, 0.0) + np.maximum(p - ocp.box_upper_m, 0.0)  # noqa: E731
         return bool(np.all(out(p1) <= out(p0) + 1e-9))
 
+    def _stop_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
+        """Would the arm, stopped at the next instant (the zero command is always the last fallback),
+        keep det(J J^T) >= eps while its drives brake: at q0 + (tau + t) qdot, 0 < t <=
+        ``singularity_check_brake_s``, points at most ``singularity_check_step_rad`` apart at full
+        speed (or no lower than now, when already under eps)?
+
+        Why (paper goal 23 of random_1.yaml, S_p 50, issue 13): a full-speed command landed on the OCP's
+        bound (2 eps) 7 mrad from the elbow's singular set; the next solve was refused, the zero command
+        answered, and the braking drives ran q4 on by 1.2 mrad: det 9.6e-7 < eps for the whole period at
+        the plant. A command that cannot be stopped above eps is scaled down instead (``_safe_step``)."""
+        cfg, ocp = self.config, self.ocp
+        if cfg.singularity_check_brake_s <= 0.0:
+            return True
+        if getattr(self, "_stop_points", None) is None:     # built on first use: (t_s, c(q) over them, c at eps)
+            J = max(1, math.ceil(cfg.singularity_check_brake_s * float(np.max(ocp.qdot_max_rad_s))
+                                 / cfg.singularity_check_step_rad))
+            eps = cfg.eps_manipulability      # the plant's threshold, in the units of the (15e) function
+            self._stop_points = (cfg.singularity_check_brake_s * np.arange(1, J + 1) / J, ocp.sx.singularity.map(J),
+                                 float(np.log(eps)) if cfg.singularity_form == "log_det" else eps)
+        t_s, sing_stop, c_eps = self._stop_points
+        q0, qdot = x_hat[XI.q], u_cmd[UI.qdot]
+        q1 = q0 + cfg.tau_s * qdot
+        c = np.nan_to_num(np.asarray(sing_stop(q1[:, None] + qdot[:, None] * t_s[None, :]), float), nan=-np.inf)
+        floor = min(c_eps, float(ocp.sx.singularity(q0)))
+        return float(np.min(c)) >= floor - 1e-6 * abs(ocp.c_min)
+
     def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
         """Does the command keep det(J J^T) >= singularity_check_factor * eps at the next instant?
 
@@ -384,23 +406,7 @@ class Nmpc:
         floor = min(ocp.c_check, c0)          # and between: the joints move on a straight line
         if self._path_min(q0, q1 - q0) < floor - slack:
             return False
-        if not self._stop_keeps_manipulability(q1, u_cmd[UI.qdot], c0):
-            return False
         return c1 >= ocp.c_check - slack or c1 >= c0
-
-    def _stop_keeps_manipulability(self, q1: np.ndarray, qdot: np.ndarray, c0: float) -> bool:
-        """Would the arm, stopped at the next instant (the zero command is always the last fallback),
-        keep det(J J^T) >= eps while its drives brake: at q1 + t qdot, 0 < t <= singularity_check_brake_s
-        (or no lower than c0, the value now)?
-
-        Why (paper goal 23 of random_1.yaml, S_p 50, issue 13): a full-speed command landed on the OCP's
-        bound (2 eps) 7 mrad from the elbow's singular set; the next solve was refused, the zero command
-        answered, and the braking drives ran q4 on by 1.2 mrad: det 9.6e-7 < eps for the whole period at
-        the plant. A command that cannot be stopped above eps is scaled down instead (``_safe_step``)."""
-        if self._sing_stop is None:
-            return True
-        c = np.asarray(self._sing_stop(q1[:, None] + qdot[:, None] * self._stop_t_s[None, :]), float)
-        return float(np.min(np.nan_to_num(c, nan=-np.inf))) >= min(self._c_eps, c0) - 1e-6 * abs(self.ocp.c_min)
 
     def _path_min(self, q0: np.ndarray, dq_rad: np.ndarray) -> float:
         """The least (15e) function c(q) on the straight joint path q0 + s dq_rad, 0 < s < 1, at points
@@ -420,14 +426,11 @@ class Nmpc:
         ocp, cfg = self.ocp, self.config
         x = x_hat
         sing = ocp.sx.singularity
-        c0 = float(sing(x_hat[XI.q]))
-        floor = min(ocp.c_check, c0)
-        for k, u in enumerate(U_tail):
+        floor = min(ocp.c_check, float(sing(x_hat[XI.q])))
+        for u in U_tail:
             if self._command_in_U(u)[0] is None:
                 return False
             if self._path_min(x[XI.q], cfg.tau_s * u[UI.qdot]) < floor:
-                return False
-            if k == 0 and not self._stop_keeps_manipulability(x[XI.q] + cfg.tau_s * u[UI.qdot], u[UI.qdot], c0):
                 return False
             floor = ocp.c_check
             x = np.asarray(self._predict(x, u, cfg.tau_s)).ravel()
@@ -485,7 +488,8 @@ class Nmpc:
         self._warm = False   # the failed iterate is no warm start; the next solve starts from the plan or cold
         if plan is not None:
             plan.age += 1
-            if plan.age < self.N and self._tail_feasible(x_hat, plan.U[plan.age:]):
+            if plan.age < self.N and self._tail_feasible(x_hat, plan.U[plan.age:]) \
+                    and self._stop_keeps_manipulability(x_hat, plan.U[plan.age]):
                 u_cmd, _ = self._command_in_U(plan.U[plan.age])
                 # warm start the next solve from the rest of the plan
                 X = np.tile(x_hat, (self.N + 1, 1))
