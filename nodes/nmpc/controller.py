@@ -346,18 +346,26 @@ class Nmpc:
         # drives at full speed; every fraction of that crosses, the zero command leaves the state and
         # so the next plan as they were, and the robot froze 1.6 m from the goal for good.
         base_only = np.concatenate([u_cmd[UI.u], np.zeros(NU - 3)])
-        if np.any(base_only[UI.u] != 0.0) and self._step_collides(x_hat, measured, base_only) is None \
-                and self._step_keeps_box(x_hat, measured, base_only):
+        if np.any(base_only[UI.u] != 0.0) and self._base_step_helps(x_hat, measured, base_only) \
+                and self._step_collides(x_hat, measured, base_only) is None:
             return base_only, 0.0, Status.SOLVED, f"{text}; the base's twist only, the arm held ({why[1]})"
         return u_cmd, 0.0, why[0], why[1]
 
-    def _step_keeps_box(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray) -> bool:
-        """Does the end effector stay in the OCP's backed-off box (15c) at the next instant (exact
-        base integration and FK), or at least not move further out of it?"""
+    #: the base's twist alone must bring the end effector at least this much closer to the goal in
+    #: a period (at full speed it moves 11 mm): else it is no step toward the goal (a base planned
+    #: together with an arm motion can drive the tool away without it) and the fallback answers
+    BASE_STEP_MIN_PROGRESS_M = 1e-3
+
+    def _base_step_helps(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray) -> bool:
+        """Does the arm-held command bring the end effector closer to the reference (by
+        BASE_STEP_MIN_PROGRESS_M) at the next instant, and keep it in the OCP's backed-off box (15c)
+        or at least not further out (exact base integration and FK)?"""
         ocp = self.ocp
         base1 = integrate_base_pose(np.asarray(measured.base_pose, float), u_cmd[UI.u], self.config.tau_s)
         p1, _ = self.robot.fk_world_ee(base1, x_hat[XI.q] + self.config.tau_s * u_cmd[UI.qdot])
-        p0 = x_hat[XI.p]
+        p0, p_ref = x_hat[XI.p], self._ref[0] if self._ref is not None else x_hat[XI.p]
+        if not np.linalg.norm(p1 - p_ref) <= np.linalg.norm(p0 - p_ref) - self.BASE_STEP_MIN_PROGRESS_M:
+            return False
         out = lambda p: np.maximum(ocp.box_lower_m - p, 0.0) + np.maximum(p - ocp.box_upper_m, 0.0)  # noqa: E731
         return bool(np.all(out(p1) <= out(p0) + 1e-9))
 
