@@ -16,10 +16,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mmpc.tools.bench_ocp import VARIANTS, _build, _load, _stats_ms
+
+if TYPE_CHECKING:
+    from mmpc.nmpc.closed_loop import ClosedLoopResult
 
 __all__ = ["SETUPS", "run_setups"]
 
@@ -36,7 +40,7 @@ def run_setups(robot, t_max_s: float = 180.0, hold_s: float = 5.0, progress=None
     table = load_scenarios(variant=robot.variant)
     nmpcs = {name: _build(robot, "rti", **{k: v for k, v in changes.items() if k != "backend"})[0]
              for name, changes in SETUPS.items()}
-    runs: dict[str, dict[int, object]] = {name: {} for name in SETUPS}
+    runs: dict[str, dict[int, ClosedLoopResult]] = {name: {} for name in SETUPS}
     for s in SUBSETS["all"]:
         for name, nmpc in nmpcs.items():
             r = runs[name][s] = run_scenario(table[s], nmpc, t_max_s=t_max_s, hold_s=hold_s)
