@@ -329,7 +329,8 @@ class Nmpc:
     def _safe_step(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray,
                    text: str) -> tuple[np.ndarray, float, Status, str]:
         """The largest fraction of the command that keeps (15e) and makes no contact at the next
-        instant (a backtracking line search on the first control), or the reason none does.
+        instant (a backtracking line search on the first control), else its base twist alone with
+        the arm held (when that makes no contact and keeps the box), or the reason none does.
 
         Near a start just above the singularity threshold the linearised det(J J^T) is a poor
         guide over a whole period: the full first control of a far goal can cross the threshold
@@ -340,11 +341,67 @@ class Nmpc:
             if not self._step_keeps_manipulability(x_hat, u):
                 why = Status.SINGULAR_STEP, "command would take det(J J^T) below the OCP's threshold at the next instant"
                 continue
+            if not self._stop_keeps_manipulability(x_hat, u):
+                why = Status.SINGULAR_STEP, "a stop after the command would leave det(J J^T) below eps (drives braking)"
+                continue
             if (hit := self._step_collides(x_hat, measured, u)) is not None:
                 why = Status.COLLISION_STEP, f"command would make a contact at the next instant ({hit})"
                 continue
             return u, alpha, Status.SOLVED, text if alpha == 1.0 else f"{text}; first control scaled by {alpha:g} ({why[1]})"
+        # The base's twist alone, the arm held: det(J J^T) depends on q only, so this keeps (15e)
+        # exactly. Why (pedestal goals 31 and 43, issue 18): far from the goal the arm, stretched to
+        # the elbow's singular set, is planned across it between the OCP's substeps while the base
+        # drives at full speed; every fraction of that crosses, the zero command leaves the state and
+        # so the next plan as they were, and the robot froze 1.6 m from the goal for good.
+        base_only = np.concatenate([u_cmd[UI.u], np.zeros(NU - 3)])
+        if np.any(base_only[UI.u] != 0.0) and self._base_step_helps(x_hat, measured, base_only) \
+                and self._step_collides(x_hat, measured, base_only) is None:
+            return base_only, 0.0, Status.SOLVED, f"{text}; the base's twist only, the arm held ({why[1]})"
         return u_cmd, 0.0, why[0], why[1]
+
+    #: the base's twist alone must bring the end effector at least this much closer to the goal in
+    #: a period (at full speed it moves 11 mm): else it is no step toward the goal (a base planned
+    #: together with an arm motion can drive the tool away without it) and the fallback answers
+    BASE_STEP_MIN_PROGRESS_M = 1e-3
+
+    def _base_step_helps(self, x_hat: np.ndarray, measured: MeasuredState, u_cmd: np.ndarray) -> bool:
+        """Does the arm-held command bring the end effector closer to the reference (by
+        BASE_STEP_MIN_PROGRESS_M) at the next instant, and keep it in the OCP's backed-off box (15c)
+        or at least not further out (exact base integration and FK)?"""
+        ocp = self.ocp
+        base1 = integrate_base_pose(np.asarray(measured.base_pose, float), u_cmd[UI.u], self.config.tau_s)
+        p1, _ = self.robot.fk_world_ee(base1, x_hat[XI.q] + self.config.tau_s * u_cmd[UI.qdot])
+        p0, p_ref = x_hat[XI.p], self._ref[0] if self._ref is not None else x_hat[XI.p]
+        if not np.linalg.norm(p1 - p_ref) <= np.linalg.norm(p0 - p_ref) - self.BASE_STEP_MIN_PROGRESS_M:
+            return False
+        out = lambda p: np.maximum(ocp.box_lower_m - p, 0.0) + np.maximum(p - ocp.box_upper_m, 0.0)  # noqa: E731
+        return bool(np.all(out(p1) <= out(p0) + 1e-9))
+
+    def _stop_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
+        """Would the arm, stopped at the next instant (the zero command is always the last fallback),
+        keep det(J J^T) >= eps while its drives brake: at q0 + (tau + t) qdot, 0 < t <=
+        ``singularity_check_brake_s``, points at most ``singularity_check_step_rad`` apart at full
+        speed (or no lower than now, when already under eps)?
+
+        Why (paper goal 23 of random_1.yaml, S_p 50, issue 13): a full-speed command landed on the OCP's
+        bound (2 eps) 7 mrad from the elbow's singular set; the next solve was refused, the zero command
+        answered, and the braking drives ran q4 on by 1.2 mrad: det 9.6e-7 < eps for the whole period at
+        the plant. A command that cannot be stopped above eps is scaled down instead (``_safe_step``)."""
+        cfg, ocp = self.config, self.ocp
+        if cfg.singularity_check_brake_s <= 0.0:
+            return True
+        if getattr(self, "_stop_points", None) is None:     # built on first use: (t_s, c(q) over them, c at eps)
+            J = max(1, math.ceil(cfg.singularity_check_brake_s * float(np.max(ocp.qdot_max_rad_s))
+                                 / cfg.singularity_check_step_rad))
+            eps = cfg.eps_manipulability      # the plant's threshold, in the units of the (15e) function
+            self._stop_points = (cfg.singularity_check_brake_s * np.arange(1, J + 1) / J, ocp.sx.singularity.map(J),
+                                 float(np.log(eps)) if cfg.singularity_form == "log_det" else eps)
+        t_s, sing_stop, c_eps = self._stop_points
+        q0, qdot = x_hat[XI.q], u_cmd[UI.qdot]
+        q1 = q0 + cfg.tau_s * qdot
+        c = np.nan_to_num(np.asarray(sing_stop(q1[:, None] + qdot[:, None] * t_s[None, :]), float), nan=-np.inf)
+        floor = min(c_eps, float(ocp.sx.singularity(q0)))
+        return float(np.min(c)) >= floor - 1e-6 * abs(ocp.c_min)
 
     def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
         """Does the command keep det(J J^T) >= singularity_check_factor * eps at the next instant?
@@ -448,7 +505,8 @@ class Nmpc:
         self._warm = False   # the failed iterate is no warm start; the next solve starts from the plan or cold
         if plan is not None:
             plan.age += 1
-            if plan.age < self.N and self._tail_feasible(x_hat, plan.U[plan.age:]):
+            if plan.age < self.N and self._tail_feasible(x_hat, plan.U[plan.age:]) \
+                    and self._stop_keeps_manipulability(x_hat, plan.U[plan.age]):
                 u_cmd, _ = self._command_in_U(plan.U[plan.age])
                 # warm start the next solve from the rest of the plan
                 X = np.tile(x_hat, (self.N + 1, 1))
