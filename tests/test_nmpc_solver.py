@@ -220,8 +220,9 @@ def test_a_command_whose_path_crosses_the_singular_set_between_the_substeps_is_n
     assert not fast._step_keeps_manipulability(x_hat, u)
     assert fast._step_keeps_manipulability(x_hat, 0.0 * u)     # standing still keeps det
     assert fast._step_keeps_manipulability(x_hat, 0.05 * u)    # 0.4 mrad: det stays above 1e-5
-    # the points: at most singularity_check_step_rad apart at full speed
-    assert tau * np.max(robot.qdot_max_rad_s) / (fast._path_s.size + 1) <= cfg.singularity_check_step_rad
+    # the points (both ends among them): at most singularity_check_step_rad apart at full speed
+    assert fast._path_s[0] == 0.0 and fast._path_s[-1] == 1.0
+    assert tau * np.max(robot.qdot_max_rad_s) * float(np.max(np.diff(fast._path_s))) <= cfg.singularity_check_step_rad
 
 
 def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot, scenarios):

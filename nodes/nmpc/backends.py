@@ -100,6 +100,10 @@ class RtiBackend:
             raise SolverError("rti: the objective's Hessian depends on w; the Gauss-Newton form assumes affine residuals")
         self._cost = ca.Function("rti_cost", [ws, ps], [f, grad_f], ["w", "p"], ["f", "grad_f"])
         self._hess = ca.Function("rti_hess", [ps], [hess_f], ["p"], ["H"])
+        # the QP's Hessian: H + lm I (Levenberg-Marquardt, rti_regularisation; lm = 0: H itself)
+        lm = config.rti_regularisation
+        hess_qp = hess_f + lm * ca.DM.eye(ocp.nw) if lm > 0 else hess_f
+        self._hess_qp = ca.Function("rti_hess_qp", [ps], [hess_qp], ["p"], ["H"]) if lm > 0 else None
         # f is quadratic in w: f(w) = f0 + c^T w + w^T H w / 2, grad f = c + H w. H, c, f0 are
         # computed once per reference; each iteration then needs no call for the objective.
         self._quad_p: np.ndarray | None = None
@@ -109,7 +113,7 @@ class RtiBackend:
         jac_sp = self._lin.sparsity_out(1)
         self.profile: dict[str, float] = dict.fromkeys(PROFILE_KEYS, 0.0)   # the last solve's
         self._nu = 0.0                                                       # the merit's penalty weight
-        self._qp = ca.conic("rti_qp", "hpipm", {"h": hess_f.sparsity(), "a": jac_sp}, self._qp_options(ocp, config))
+        self._qp = ca.conic("rti_qp", "hpipm", {"h": hess_qp.sparsity(), "a": jac_sp}, self._qp_options(ocp, config))
         # the stopping test looks at the step of the first rti_step_stages stages (all: None)
         n_test = config.rti_step_stages
         self._step_test_n = ocp.nw if n_test is None or n_test >= ocp.N else n_test * ocp.block
@@ -141,7 +145,7 @@ class RtiBackend:
             g, jac_g = self._lin(w, p)
             g = g.full().ravel()
             c1 = clock()
-            r = self._qp(h=self._H, g=self._c + self._H_times(w), a=jac_g, lba=self.lbg - g, uba=self.ubg - g,
+            r = self._qp(h=self._H_qp, g=self._c + self._H_times(w), a=jac_g, lba=self.lbg - g, uba=self.ubg - g,
                          lbx=lbw - w, ubx=ubw - w)
             stats = self._qp.stats()
             c2 = clock()
@@ -215,6 +219,7 @@ class RtiBackend:
     def _set_reference(self, p: np.ndarray) -> None:
         """The objective's quadratic form for reference p (the Gauss-Newton Hessian H, exact here)."""
         self._H = self._hess(p)
+        self._H_qp = self._hess_qp(p) if self._hess_qp is not None else self._H
         rows, cols = self._H.sparsity().get_triplet()
         self._H_rows, self._H_cols = np.asarray(rows), np.asarray(cols)
         self._H_vals = np.asarray(self._H.nonzeros())

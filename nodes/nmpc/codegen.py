@@ -4,7 +4,8 @@
     funcs["mmpc_dyn"](x, u, tau)      # a casadi.external, same signature, with exact Jacobians
 
 Each function is generated together with its Jacobian (``jac_<name>``, found by
-``casadi.external``), so MX expressions built from the externals differentiate exactly.
+``casadi.external``), so MX expressions built from the externals differentiate exactly
+(``jacobians=False``: the functions alone, for numeric calls such as the controller's checks).
 The cache key is a hash of the generated C source, the optimisation level, the compiler and
 the CasADi version: the same problem is compiled once per machine, a changed model or URDF
 compiles anew. Cache directory: ``$MMPC_CACHE_DIR``, else ``~/.cache/mmpc``. Concurrent
@@ -59,16 +60,17 @@ def compiler() -> tuple[str, str] | None:
     return None
 
 
-def compile_functions(name: str, functions: list[ca.Function], opt_level: str = "-O1"
+def compile_functions(name: str, functions: list[ca.Function], opt_level: str = "-O1", jacobians: bool = True
                       ) -> tuple[dict[str, ca.Function], CompileInfo]:
-    """Generate C for ``functions`` (and their Jacobians), compile once, load as externals."""
+    """Generate C for ``functions`` (and, with ``jacobians``, their Jacobians), compile once, load as externals."""
     cc = compiler()
     if cc is None:
         raise SolverError("codegen: no C compiler found ($CC, gcc, cc); install gcc or set NmpcConfig.codegen=False")
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in functions:
         cg.add(f)
-        cg.add(f.jacobian())
+        if jacobians:
+            cg.add(f.jacobian())
     source = cg.dump()
     key = hashlib.sha256("\n".join([source, opt_level, cc[1], ca.__version__]).encode()).hexdigest()[:16]  # type: ignore[attr-defined]  # stubs omit __version__
     library = cache_dir() / f"{name}_{key}.so"

@@ -207,7 +207,8 @@ class CollisionRows:
                                        [ca.reshape(S_self, self.k_self, self.n_self) @ self.self_fn(q)],
                                        ["q", "S"], ["rows_cm"])
         self.n_params = self.k_self * self.n_self + self.k_world * self.n_row_params + self.k_foot * self.n_foot_params
-        self._self_map = self.self_fn.map(3)
+        #: every self row at 3 points (q as 7x3 columns); Nmpc swaps in a compiled copy (codegen)
+        self.self_map = self.self_fn.map(3)
         self._centres_world_fn = ca.Function("c_world", [x], [C_world, B_world])
         self._p_world_base_fn = ca.Function("p_world_base", [x], [p_world_base])
 
@@ -231,7 +232,7 @@ class CollisionRows:
         for i in range(0, len(Q), 3):
             chunk = Q[i:i + 3]
             pad = np.vstack([chunk, np.repeat(chunk[-1:], 3 - len(chunk), axis=0)])
-            out.append(np.asarray(self._self_map(pad.T)).reshape(self.n_self, 3)[:, :len(chunk)].T)
+            out.append(np.asarray(self.self_map(pad.T)).reshape(self.n_self, 3)[:, :len(chunk)].T)
         return np.vstack(out)
 
     def select(self, X: np.ndarray, obstacles: Sequence[Obstacle]) -> np.ndarray:

@@ -131,6 +131,9 @@ class NmpcConfig:
                                      backtrack each SQP step on the exact-penalty merit function
                                      (halving, at most this many trials): full Gauss-Newton steps
                                      cycle at long horizons (issue 14; README)
+      rti_regularisation             lm of a Levenberg-Marquardt term lm |dw|^2 / 2 in each SQP step's QP
+                                     (a proximal step: the fixed points, the KKT points, are the same;
+                                     0: the Gauss-Newton step itself; issue 14, README)
       shift_simulate_tail            the warm start's new last state is the model's successor of the
                                      shifted last state under the repeated last control (its defect
                                      zero), not a copy of it (issue 14)
@@ -194,6 +197,7 @@ class NmpcConfig:
     shift_simulate_tail: bool = False
     rti_step_stages: int | None = None
     rti_line_search_steps: int = 4
+    rti_regularisation: float = 0.0
     qp_max_iter: int = 50
     qp_tol: float = 1e-10
     max_iter: int = 200
@@ -223,6 +227,9 @@ class NmpcConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise bad(name, "an integer >= 1")
+        if not (isinstance(self.rti_regularisation, (int, float)) and math.isfinite(self.rti_regularisation)
+                and self.rti_regularisation >= 0):
+            raise bad("rti_regularisation", "a finite number >= 0")
         for name in ("time_budget_s", "rti_iteration_budget_s"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):

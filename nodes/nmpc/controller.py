@@ -150,12 +150,27 @@ class Nmpc:
         M = config.singularity_substeps
         reach_rad = config.tau_s * float(np.max(ocp.qdot_max_rad_s))
         K = M * max(1, math.ceil(reach_rad / config.singularity_check_step_rad / M))
-        self._path_s = np.arange(1, K) / K                       # strictly inside the period
-        self._sing_path = ocp.sx.singularity.map(K - 1) if K > 1 else None
+        self._path_s = np.arange(K + 1) / K                      # 0 (the measured q), ..., 1 (the next instant)
+        self._sing, self._sing_path = ocp.sx.singularity, ocp.sx.singularity.map(K + 1)
+        if config.codegen:   # the checks' functions in C (numeric calls only: 5-10x the SX virtual machine)
+            self._compile_checks(K)
         #: CPU s of the last solve's parts (broad phase, the backend's PROFILE_KEYS, the next-instant
         #: checks of _safe_step); ``mmpc bench --profile`` tabulates them
         self.profile: dict[str, float] = {}
         self.build_time_s = time.perf_counter() - t0
+
+    def _compile_checks(self, K: int) -> None:
+        """c(q), c along a period's path (K + 1 points) and the self rows at 3 points, compiled to C
+        (cached on disk like the stage functions): the next-instant checks and the broad phase call
+        them each solve."""
+        from mmpc.nmpc.codegen import compile_functions
+
+        col = self.ocp.collision
+        fns = [self._sing, self._sing_path] + ([col.self_map] if col is not None else [])
+        ext, _ = compile_functions("mmpc_checks", fns, self.config.codegen_opt_level, jacobians=False)
+        self._sing, self._sing_path = ext[self._sing.name()], ext[self._sing_path.name()]
+        if col is not None:
+            col.self_map = ext[col.self_map.name()]
 
     def set_obstacles(self, obstacles) -> None:
         """The obstacles the OCP avoids from the next solve on: parameters of the broad phase's rows,
@@ -310,7 +325,7 @@ class Nmpc:
     def _set_first_substep_bounds(self, x_hat: np.ndarray) -> None:
         rows = self.ocp.first_substep_rows
         if rows.size:
-            floor = self._first_period_floor(float(self.ocp.sx.singularity(x_hat[XI.q])))
+            floor = self._first_period_floor(float(self._sing(x_hat[XI.q])))
             self.backend.lbg[rows] = self.ocp.sing_scale * floor
 
     #: Fractions of the solver's first control tried, in order, when the whole of it fails the
@@ -349,34 +364,37 @@ class Nmpc:
         instants, at the OCP's substeps. The OCP's own threshold (2 eps) is soft: between the
         two its penalty has weighed the step."""
         ocp = self.ocp
-        sing = ocp.sx.singularity
         q0 = x_hat[XI.q]
-        q1 = q0 + self.config.tau_s * u_cmd[UI.qdot]
-        c0, c1 = float(sing(q0)), float(sing(q1))
+        c = self._path_values(q0, self.config.tau_s * u_cmd[UI.qdot])
+        c0, c1 = float(c[0]), float(c[-1])
         slack = 1e-6 * abs(ocp.c_min)        # solver tolerance on an active constraint
         floor = min(ocp.c_check, c0)          # and between: the joints move on a straight line
-        if self._path_min(q0, q1 - q0) < floor - slack:
+        if c.size > 2 and float(np.min(c[1:-1])) < floor - slack:
             return False
         return c1 >= ocp.c_check - slack or c1 >= c0
 
-    def _path_min(self, q0: np.ndarray, dq_rad: np.ndarray) -> float:
-        """The least (15e) function c(q) on the straight joint path q0 + s dq_rad, 0 < s < 1, at points
-        at most ``singularity_check_step_rad`` apart at full speed (the OCP's substeps among them).
+    def _path_values(self, q0: np.ndarray, dq_rad: np.ndarray) -> np.ndarray:
+        """The (15e) function c(q) on the straight joint path q0 + s dq_rad, s = 0 (q0), ..., 1 (the end),
+        at points at most ``singularity_check_step_rad`` apart at full speed (the OCP's substeps among
+        them); one call.
 
         Why so dense (paper scenario 8 with S_p 50, issue 13): at 0.5 rad/s a commanded path crossed
         the arm's singular set between the 37.5 ms substeps, det(J J^T) 4e-12 at the plant between
         samples of 1.7e-6 and more. A non-finite value (log of a det rounded below 0) counts as -inf."""
-        if self._sing_path is None:
-            return math.inf
-        c = np.asarray(self._sing_path(q0[:, None] + dq_rad[:, None] * self._path_s[None, :]), float)
-        return float(np.min(np.nan_to_num(c, nan=-np.inf)))
+        c = np.asarray(self._sing_path(q0[:, None] + dq_rad[:, None] * self._path_s[None, :]), float).ravel()
+        return np.nan_to_num(c, nan=-np.inf)
+
+    def _path_min(self, q0: np.ndarray, dq_rad: np.ndarray) -> float:
+        """The least c(q) strictly inside the path of :meth:`_path_values` (inf if it has no inner point)."""
+        c = self._path_values(q0, dq_rad)
+        return float(np.min(c[1:-1])) if c.size > 2 else math.inf
 
     def _tail_feasible(self, x_hat: np.ndarray, U_tail: np.ndarray) -> bool:
         """Does the plan's remaining controls, from x_hat with the model, meet the OCP's hard
         constraints and the controller's checks (det, no contact)?"""
         ocp, cfg = self.ocp, self.config
         x = x_hat
-        sing = ocp.sx.singularity
+        sing = self._sing
         floor = min(ocp.c_check, float(sing(x_hat[XI.q])))
         for u in U_tail:
             if self._command_in_U(u)[0] is None:
