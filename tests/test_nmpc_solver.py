@@ -327,3 +327,49 @@ def test_stopping_test_on_the_first_stages_stops_no_later(robot, scenarios):
                                       rti_line_search=True, rti_step_stages=stages))
         counts[stages] = [nmpc.solve(m, (s.p_ref, s.R_ref)).iterations for m in states]
     assert counts[1][0] <= counts[None][0] and sum(counts[1]) < sum(counts[None]), counts
+
+
+def test_levenberg_marquardt_keeps_the_fixed_point(robot, scenarios):
+    """rti_regularisation adds lm |dw|^2 / 2 to each QP: it changes the steps, not the SQP's fixed
+    points (the KKT points). From the converged solution of the plain Gauss-Newton SQP one regularised
+    iteration stays there, and away from it the regularised QP takes the shorter step. (The cycle
+    damping only scales a step: it cannot move a fixed point either.)"""
+    s = scenarios[3]
+    conv = dict(rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12, collision_avoidance=False,
+                time_budget_s=None, rti_iteration_budget_s=None)
+    plain = Nmpc(robot, NmpcConfig(**conv))
+    m = run_scenario(s, plain, t_max_s=20 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states[-1]
+    plain.reset()
+    r = plain.solve(m, (s.p_ref, s.R_ref))
+    assert r.converged, r.status_text
+    p = plain.ocp.parameters(s.p_ref, s.R_ref)
+    w_opt = plain._w.copy()
+    first = dict(lbw=plain._lbw, ubw=plain._ubw, p=p, time_budget_s=None, max_iterations=1)
+    lm = Nmpc(robot, NmpcConfig(**conv, rti_regularisation=1.0))
+    lm.backend.lbg[:] = plain.backend.lbg
+    at_opt = lm.backend.solve(w_opt, plain._lam_g, plain._lam_w, **first)
+    assert at_opt.status == Status.SOLVED
+    assert np.max(np.abs(at_opt.w - w_opt)) < 1e-8
+    # away from it (the shifted guess of the next period): the regularised step is the shorter one
+    plain._shift_guess()
+    w0 = plain._w.copy()
+    step_plain = plain.backend.solve(w0, plain._lam_g, plain._lam_w, **first).w - w0
+    step_lm = lm.backend.solve(w0, plain._lam_g, plain._lam_w, **first).w - w0
+    assert 0.0 < np.linalg.norm(step_lm) < np.linalg.norm(step_plain)
+
+
+@pytest.mark.slow
+def test_levenberg_marquardt_and_cycle_damping_end_the_two_cycles_at_a_long_horizon(robot, scenarios):
+    """Full Gauss-Newton steps at N = 40 reverse every other iteration (measured: 68 of 80 replayed
+    solves end at the limit in a 2-cycle, README); the regularised and the damped SQP do not: fewer
+    solves at the iteration limit along the first states of scenario 7, with today's terminal weight."""
+    s = scenarios[7]
+    loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    states = run_scenario(s, loop, t_max_s=12 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states
+    at_limit = {}
+    for name, changes in (("full", {}), ("lm", {"rti_regularisation": 1.0, "rti_step_stages": 1}),
+                          ("damped", {"rti_cycle_damping": True, "rti_step_stages": 1})):
+        nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None, **changes))
+        at_limit[name] = sum(nmpc.solve(m, (s.p_ref, s.R_ref)).iterations >= 10 for m in states[:12])
+    assert at_limit["full"] >= 8, at_limit
+    assert at_limit["lm"] < at_limit["full"] and at_limit["damped"] < at_limit["full"], at_limit

@@ -41,7 +41,13 @@ VARIANTS: dict[str, dict[str, Any]] = {"ipopt-nsc": {"backend": "ipopt", "ipopt_
             # the RTI without the collision rows (issue 13): `--collisions` runs it beside "rti"
             "rti-nocol": {"backend": "rti", "collision_avoidance": False},
             # the RTI with full Gauss-Newton steps, as before issue 14's line search
-            "rti-fullstep": {"backend": "rti", "rti_line_search": False}}
+            "rti-fullstep": {"backend": "rti", "rti_line_search": False},
+            # issue 14, long horizons (nodes/nmpc/README.md): a Levenberg-Marquardt term in each QP, the
+            # stopping test on the first stage's step, the 2-cycles' steps halved, a looser IPM tolerance
+            "rti-lm": {"backend": "rti", "rti_regularisation": 1.0},
+            "rti-first": {"backend": "rti", "rti_step_stages": 1},
+            "rti-damped": {"backend": "rti", "rti_cycle_damping": True},
+            "rti-tol6": {"backend": "rti", "qp_tol": 1e-6}}
 
 
 def _names(text: str) -> list[str]:
@@ -60,7 +66,8 @@ def add_arguments(parser) -> None:
     g = parser
     g.add_argument("--scenarios", type=_ints, default=list(range(1, 9)), help="Table 1 scenarios (default 1-8)")
     g.add_argument("--backends", type=_names, default=["rti", "ipopt"],
-                   help="backends (default rti,ipopt; also ipopt-nsc: IPOPT without the (15e) rows' curvature)")
+                   help="backends (default rti,ipopt; also ipopt-nsc: IPOPT without the (15e) rows' curvature, and "
+                        "the RTI set-ups of VARIANTS: rti-nocol, rti-fullstep, rti-lm, rti-first, rti-damped, rti-tol6)")
     g.add_argument("--collisions", action="store_true",
                    help="the RTI with and without the collision rows side by side (= --backends rti,rti-nocol)")
     g.add_argument("--start-goals", type=int, default=0, metavar="N",
@@ -85,7 +92,8 @@ def add_arguments(parser) -> None:
     g.add_argument("--profile", action="store_true",
                    help="instead: where the CPU time of one RTI solve goes (linearisation, QP, HPIPM, line search, "
                         "broad phase, next-instant checks, the rest), at each of --horizons, collision rows on and off, "
-                        "over the replayed states of --scaling-scenarios")
+                        "over the replayed states of --scaling-scenarios; with --backends rti,rti-lm,... those RTI "
+                        "set-ups side by side, alternating")
     g.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
@@ -357,16 +365,19 @@ def _contacts(robot, args) -> int:
     return 0
 
 
-def bench_profile(robot, states: dict, horizons: list[int], collisions: tuple[bool, ...] = (True, False)) -> dict:
-    """Per (N, collision rows): medians over the replayed states of the CPU time of each part of a
-    solve (``Nmpc.profile``), the whole solve's CPU time and the rest (Python around the parts)."""
+def bench_profile(robot, states: dict, horizons: list[int], collisions: tuple[bool, ...] = (True, False),
+                  variants: tuple[str, ...] = ("rti",)) -> dict:
+    """Per (N, collision rows, variant): medians over the replayed states of the CPU time of each part
+    of a solve (``Nmpc.profile``), the whole solve's CPU time and the rest (Python around the parts).
+    The variants (VARIANTS' RTI set-ups) alternate at each (N, collision rows): the same load."""
     from mmpc.nmpc import Nmpc, NmpcConfig
 
     out: dict = {}
     for N in horizons:
-        for col in collisions:
+        for col, name in ((c, v) for c in collisions for v in variants):
+            changes = {k: v for k, v in VARIANTS.get(name, {}).items() if k not in ("backend", "collision_avoidance")}
             nmpc = Nmpc(robot, NmpcConfig(horizon=N, collision_avoidance=col, time_budget_s=None,
-                                          rti_iteration_budget_s=None))
+                                          rti_iteration_budget_s=None, **changes))
             rows: list[dict] = []
             for ref, seq in states.values():
                 nmpc.reset()
@@ -384,7 +395,7 @@ def bench_profile(robot, states: dict, horizons: list[int], collisions: tuple[bo
             med["rest_s"] = float(np.median(rest))
             med["mean_sqp_iterations"] = float(np.mean([row["sqp_iterations"] for row in rows]))
             med["failures"] = int(sum(row["failed"] for row in rows))
-            out[f"N={N} collisions={'on' if col else 'off'}"] = med
+            out[f"N={N} collisions={'on' if col else 'off'}" + (f" {name}" if len(variants) > 1 else "")] = med
     return out
 
 
@@ -402,16 +413,18 @@ def _profile(robot, args) -> int:
         r = run_scenario(table[s], loop, t_max_s=args.scaling_steps * loop.config.tau_s, hold_s=0.0, keep_states=True)
         states[s] = ((table[s].p_ref, table[s].R_ref), r.states[: args.scaling_steps])
     load0 = _load()
-    report: dict[str, Any] = {"machine": _machine(), "load_start": load0, "parts": bench_profile(robot, states, args.horizons),
-              "load_end": _load()}
+    variants = tuple(b for b in args.backends if b == "rti" or VARIANTS.get(b, {}).get("backend") == "rti")
+    variants = tuple(dict.fromkeys(b for b in variants if b != "rti-nocol")) or ("rti",)   # the rows off: every variant
+    report: dict[str, Any] = {"machine": _machine(), "load_start": load0,
+                              "parts": bench_profile(robot, states, args.horizons, variants=variants), "load_end": _load()}
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
     parts = ("linearisation_s", "qp_s", "hpipm_s", "line_search_s", "broad_phase_s", "safe_step_s", "rest_s", "total_s")
     print(f"RTI solve, CPU ms (medians per solve over {sum(len(v[1]) for v in states.values())} states of scenarios "
           f"{args.scaling_scenarios}, no budgets); load {load0} -> {report['load_end']}")
-    print(f"  {'':<24}" + "".join(f"{p[:-2]:>14}" for p in parts) + f"{'SQP it':>9}{'QP it':>8}{'fail':>6}")
+    print(f"  {'':<36}" + "".join(f"{p[:-2]:>14}" for p in parts) + f"{'SQP it':>9}{'QP it':>8}{'fail':>6}")
     for name, med in report["parts"].items():
-        print(f"  {name:<24}" + "".join(f"{med.get(p, 0.0) * 1e3:>14.3f}" for p in parts)
+        print(f"  {name:<36}" + "".join(f"{med.get(p, 0.0) * 1e3:>14.3f}" for p in parts)
               + f"{med['mean_sqp_iterations']:>9.2f}{med.get('qp_iterations', 0.0):>8.1f}{med['failures']:>6}")
     return 0

@@ -140,6 +140,7 @@ class RtiBackend:
         status, text, converged, it = Status.SOLVED, "rti step", False, 0
         prof = self.profile = dict.fromkeys(PROFILE_KEYS, 0.0)   # CPU s of this solve, by part
         clock = time.process_time
+        dw_prev: np.ndarray | None = None
         for it in range(1, n_iter + 1):
             c0 = clock()
             g, jac_g = self._lin(w, p)
@@ -169,6 +170,10 @@ class RtiBackend:
             c3 = clock()
             alpha = self._line_search(w, dw, g, lam_g, p) if cfg.rti_line_search else 1.0
             prof["line_search_s"] += clock() - c3
+            if cfg.rti_cycle_damping and dw_prev is not None and float(dw @ dw_prev) < -0.5 * float(
+                    np.linalg.norm(dw) * np.linalg.norm(dw_prev)):
+                alpha *= 0.5      # the step reverses the last one (a 2-cycle): to the middle of the two
+            dw_prev = dw
             w += alpha * dw if alpha != 1.0 else dw
             if np.max(np.abs(dw[: self._step_test_n])) < cfg.rti_step_tol:
                 converged, text = True, f"converged (step < {cfg.rti_step_tol:g})"

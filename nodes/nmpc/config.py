@@ -134,6 +134,8 @@ class NmpcConfig:
       rti_regularisation             lm of a Levenberg-Marquardt term lm |dw|^2 / 2 in each SQP step's QP
                                      (a proximal step: the fixed points, the KKT points, are the same;
                                      0: the Gauss-Newton step itself; issue 14, README)
+      rti_cycle_damping              a step that reverses the last one (cosine < -0.5: the 2-cycles of
+                                     full Gauss-Newton steps at long horizons) is halved
       shift_simulate_tail            the warm start's new last state is the model's successor of the
                                      shifted last state under the repeated last control (its defect
                                      zero), not a copy of it (issue 14)
@@ -198,6 +200,7 @@ class NmpcConfig:
     rti_step_stages: int | None = None
     rti_line_search_steps: int = 4
     rti_regularisation: float = 0.0
+    rti_cycle_damping: bool = False
     qp_max_iter: int = 50
     qp_tol: float = 1e-10
     max_iter: int = 200
