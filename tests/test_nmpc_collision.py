@@ -307,7 +307,7 @@ def test_exact_penalty_leaves_a_feasible_optimum_unchanged(robot):
     optimum: costs within 1e-6 relative, first controls within 1e-5, slacks zero (the SQP iterated
     to convergence; no collision rows, so that both are the same problem but for the slacks)."""
     sc = load_scenarios()
-    conv = dict(rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12, collision_avoidance=False, **NO_BUDGET)
+    conv = dict(rti_iterations=300, rti_step_tol=1e-11, rti_step_stages=None, qp_tol=1e-12, collision_avoidance=False, **NO_BUDGET)
     hard = Nmpc(robot, NmpcConfig(soft_constraints=False, **conv))
     soft = Nmpc(robot, NmpcConfig(**conv))
     walk = Nmpc(robot, NmpcConfig(collision_avoidance=False, **NO_BUDGET))

@@ -99,7 +99,7 @@ def test_both_backends_agree_on_a_moving_reference(robot):
     costs differ by 1e-3 relative at t = 0, measured)."""
     ipopt = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_tol=1e-12, max_iter=500, time_budget_s=None, R=0.01,
                                    S_p_collision=None))
-    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12,
+    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, rti_step_stages=None, qp_tol=1e-12,
                                  rti_iteration_budget_s=None, time_budget_s=None, R=0.01, S_p_collision=None))
     traj = circle()
     m = KinematicPlant(robot, [0.0, 0.0, 0.0], Q0).measure()

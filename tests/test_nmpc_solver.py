@@ -40,7 +40,7 @@ def converging(robot):
     after 40 steps: measured), and the weight is not what the same-NLP test is about."""
     paper_S_p = {"S_p_collision": None}
     ipopt = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_tol=1e-12, max_iter=500, time_budget_s=None, **paper_S_p))
-    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12, **paper_S_p,
+    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, rti_step_stages=None, qp_tol=1e-12, **paper_S_p,
                                  rti_iteration_budget_s=None,
                                  time_budget_s=None))
     return ipopt, sqp
@@ -269,7 +269,7 @@ def _long_horizon_iterations(robot, scenarios, line_search: bool) -> list[int]:
     loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, S_p_collision=None))
     states = run_scenario(s, loop, t_max_s=12 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states
     nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None,
-                                  rti_line_search=line_search, S_p_collision=None))
+                                  rti_line_search=line_search, S_p_collision=None, rti_step_stages=None))
     return [nmpc.solve(m, (s.p_ref, s.R_ref)).iterations for m in states[:12]]
 
 
@@ -335,7 +335,7 @@ def test_levenberg_marquardt_keeps_the_fixed_point(robot, scenarios):
     iteration stays there, and away from it the regularised QP takes the shorter step. (The cycle
     damping only scales a step: it cannot move a fixed point either.)"""
     s = scenarios[3]
-    conv = dict(rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12, collision_avoidance=False,
+    conv = dict(rti_iterations=300, rti_step_tol=1e-11, rti_step_stages=None, qp_tol=1e-12, collision_avoidance=False,
                 time_budget_s=None, rti_iteration_budget_s=None)
     plain = Nmpc(robot, NmpcConfig(**conv))
     m = run_scenario(s, plain, t_max_s=20 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states[-1]
@@ -367,9 +367,9 @@ def test_levenberg_marquardt_and_cycle_damping_end_the_two_cycles_at_a_long_hori
     loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
     states = run_scenario(s, loop, t_max_s=12 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states
     at_limit = {}
-    for name, changes in (("full", {}), ("lm", {"rti_regularisation": 1.0, "rti_step_stages": 1}),
-                          ("damped", {"rti_cycle_damping": True, "rti_step_stages": 1})):
-        nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None, **changes))
+    for name, changes in (("full", {}), ("lm", {"rti_regularisation": 1.0}), ("damped", {"rti_cycle_damping": True})):
+        nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None,
+                                      rti_step_stages=None, **changes))   # the test on the whole step
         at_limit[name] = sum(nmpc.solve(m, (s.p_ref, s.R_ref)).iterations >= 10 for m in states[:12])
     assert at_limit["full"] >= 8, at_limit
     assert at_limit["lm"] < at_limit["full"] and at_limit["damped"] < at_limit["full"], at_limit

@@ -42,10 +42,11 @@ VARIANTS: dict[str, dict[str, Any]] = {"ipopt-nsc": {"backend": "ipopt", "ipopt_
             "rti-nocol": {"backend": "rti", "collision_avoidance": False},
             # the RTI with full Gauss-Newton steps, as before issue 14's line search
             "rti-fullstep": {"backend": "rti", "rti_line_search": False},
-            # issue 14, long horizons (nodes/nmpc/README.md): a Levenberg-Marquardt term in each QP, the
-            # stopping test on the first stage's step, the 2-cycles' steps halved, a looser IPM tolerance
+            # issue 14, long horizons (nodes/nmpc/README.md): the stopping test on the whole step (the
+            # default before session 5: the command's step), a Levenberg-Marquardt term in each QP, the
+            # 2-cycles' steps halved, a looser IPM tolerance
+            "rti-wholestep": {"backend": "rti", "rti_step_stages": None},
             "rti-lm": {"backend": "rti", "rti_regularisation": 1.0},
-            "rti-first": {"backend": "rti", "rti_step_stages": 1},
             "rti-damped": {"backend": "rti", "rti_cycle_damping": True},
             "rti-tol6": {"backend": "rti", "qp_tol": 1e-6}}
 
@@ -67,7 +68,7 @@ def add_arguments(parser) -> None:
     g.add_argument("--scenarios", type=_ints, default=list(range(1, 9)), help="Table 1 scenarios (default 1-8)")
     g.add_argument("--backends", type=_names, default=["rti", "ipopt"],
                    help="backends (default rti,ipopt; also ipopt-nsc: IPOPT without the (15e) rows' curvature, and "
-                        "the RTI set-ups of VARIANTS: rti-nocol, rti-fullstep, rti-lm, rti-first, rti-damped, rti-tol6)")
+                        "the RTI set-ups of VARIANTS: rti-nocol, rti-fullstep, rti-wholestep, rti-lm, rti-damped, rti-tol6)")
     g.add_argument("--collisions", action="store_true",
                    help="the RTI with and without the collision rows side by side (= --backends rti,rti-nocol)")
     g.add_argument("--start-goals", type=int, default=0, metavar="N",

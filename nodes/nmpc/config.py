@@ -131,6 +131,12 @@ class NmpcConfig:
                                      backtrack each SQP step on the exact-penalty merit function
                                      (halving, at most this many trials): full Gauss-Newton steps
                                      cycle at long horizons (issue 14; README)
+      rti_step_stages                ... the stopping test looks at the step of the first this many
+                                     stages (None: the whole step). 1 (issue 14): the command's step;
+                                     the tail's steps (the end state's joints, weakly determined, and
+                                     2-cycles at long horizons) converge over the next periods.
+                                     Measured on the eight N = 5 loops: the same settling times and
+                                     rest points, 3.36 -> 2.76 iterations a solve (README)
       rti_regularisation             lm of a Levenberg-Marquardt term lm |dw|^2 / 2 in each SQP step's QP
                                      (a proximal step: the fixed points, the KKT points, are the same;
                                      0: the Gauss-Newton step itself; issue 14, README)
@@ -197,7 +203,7 @@ class NmpcConfig:
     rti_keep_iterate: bool = True
     rti_line_search: bool = False
     shift_simulate_tail: bool = False
-    rti_step_stages: int | None = None
+    rti_step_stages: int | None = 1
     rti_line_search_steps: int = 4
     rti_regularisation: float = 0.0
     rti_cycle_damping: bool = False
@@ -233,6 +239,10 @@ class NmpcConfig:
         if not (isinstance(self.rti_regularisation, (int, float)) and math.isfinite(self.rti_regularisation)
                 and self.rti_regularisation >= 0):
             raise bad("rti_regularisation", "a finite number >= 0")
+        if self.rti_step_stages is not None and not (isinstance(self.rti_step_stages, int)
+                                                     and not isinstance(self.rti_step_stages, bool)
+                                                     and self.rti_step_stages >= 1):
+            raise bad("rti_step_stages", "an integer >= 1 or None")
         for name in ("time_budget_s", "rti_iteration_budget_s"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
