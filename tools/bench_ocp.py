@@ -95,6 +95,10 @@ def add_arguments(parser) -> None:
                         "broad phase, next-instant checks, the rest), at each of --horizons, collision rows on and off, "
                         "over the replayed states of --scaling-scenarios; with --backends rti,rti-lm,... those RTI "
                         "set-ups side by side, alternating")
+    g.add_argument("--cycles", type=int, default=0, metavar="N",
+                   help="instead: at horizon N, over the replayed states of --scaling-scenarios, how the RTI's solves "
+                        "end (converged, or at the iteration limit in a 2-cycle: successive steps reversed), where the "
+                        "last step is largest and whether the active set changes (per --backends RTI set-up)")
     g.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
@@ -274,6 +278,8 @@ def run(args: argparse.Namespace) -> int:
         return _contacts(robot, args)
     if getattr(args, "profile", False):
         return _profile(robot, args)
+    if getattr(args, "cycles", 0):
+        return _cycles(robot, args)
     load0 = _load()
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if args.json else (lambda m: print("  ..", m, flush=True))
     t0 = time.perf_counter()
@@ -394,15 +400,15 @@ def bench_profile(robot, states: dict, horizons: list[int], collisions: tuple[bo
             timed = [k for k in keys if k.endswith("_s") and k not in ("total_s", "hpipm_s")]
             rest = [row["total_s"] - sum(row.get(k, 0.0) for k in timed) for row in rows]
             med["rest_s"] = float(np.median(rest))
+            med["max_total_s"] = float(np.max([row["total_s"] for row in rows]))
             med["mean_sqp_iterations"] = float(np.mean([row["sqp_iterations"] for row in rows]))
             med["failures"] = int(sum(row["failed"] for row in rows))
             out[f"N={N} collisions={'on' if col else 'off'}" + (f" {name}" if len(variants) > 1 else "")] = med
     return out
 
 
-def _profile(robot, args) -> int:
-    """``--profile``: the breakdown table of bench_profile, on the first --scaling-steps states of
-    each --scaling-scenarios (visited by the N = 5 loop without budgets)."""
+def _replayed_states(robot, args) -> dict:
+    """The first --scaling-steps states of each --scaling-scenarios, visited by the N = 5 loop without budgets."""
     from mmpc.model.scenarios import load_scenarios
     from mmpc.nmpc import Nmpc, NmpcConfig
     from mmpc.nmpc.closed_loop import run_scenario
@@ -413,15 +419,90 @@ def _profile(robot, args) -> int:
     for s in args.scaling_scenarios:
         r = run_scenario(table[s], loop, t_max_s=args.scaling_steps * loop.config.tau_s, hold_s=0.0, keep_states=True)
         states[s] = ((table[s].p_ref, table[s].R_ref), r.states[: args.scaling_steps])
-    load0 = _load()
+    return states
+
+
+def _rti_variants(args) -> tuple[str, ...]:
+    """The RTI set-ups among --backends (the collision rows are on and off in every one), "rti" if none."""
     variants = tuple(b for b in args.backends if b == "rti" or VARIANTS.get(b, {}).get("backend") == "rti")
-    variants = tuple(dict.fromkeys(b for b in variants if b != "rti-nocol")) or ("rti",)   # the rows off: every variant
+    return tuple(dict.fromkeys(b for b in variants if b != "rti-nocol")) or ("rti",)
+
+
+def bench_cycles(robot, states: dict, N: int, variants: tuple[str, ...]) -> dict:
+    """Per RTI set-up at horizon N: how the solves of the replayed states end. A solve at the iteration
+    limit whose last two steps point against each other (cosine < -0.5) is a 2-cycle; the largest entry
+    of its last step is put in the head or the tail half of the horizon (the end state: "x_N"), and an
+    active set change is a row whose multiplier crosses 1e-3 in the last three iterations."""
+    from mmpc.nmpc import Nmpc, NmpcConfig
+
+    out: dict = {}
+    for name in variants:
+        changes = {k: v for k, v in VARIANTS.get(name, {}).items() if k != "backend"}
+        nmpc = Nmpc(robot, NmpcConfig(horizon=N, time_budget_s=None, rti_iteration_budget_s=None, **changes))
+        ocp, limit = nmpc.ocp, nmpc.config.rti_iterations
+        labels = ["p"] * 3 + ["theta"] * 9 + ["q"] * 7 + ["yaw"] + ["u"] * 3 + ["qdot"] * 7 + ["slack"] * ocp.NS
+        ends: dict[str, int] = {}
+        where: dict[str, int] = {}
+        changed = 0
+        iterations = []
+        for ref, seq in states.values():
+            nmpc.reset()
+            for m in seq:
+                nmpc.backend.trace = []
+                r = nmpc.solve(m, ref)
+                trace, nmpc.backend.trace = nmpc.backend.trace, None
+                iterations.append(r.iterations)
+                if r.iterations < limit or len(trace) < 2:
+                    kind = "converged" if r.converged else "stopped"
+                    ends[kind] = ends.get(kind, 0) + 1
+                    continue
+                (a, _), (b, _) = trace[-1], trace[-2]
+                cos = float(a @ b) / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-300)
+                kind = "2-cycle" if cos < -0.5 else "limit, no cycle"
+                ends[kind] = ends.get(kind, 0) + 1
+                stage, offset = divmod(int(np.argmax(np.abs(a))), ocp.block)
+                part = "x_N " + labels[offset] if stage >= ocp.N else \
+                    f"{'head' if stage < ocp.N // 2 else 'tail'} {labels[offset]}"
+                where[f"{kind}: {part}"] = where.get(f"{kind}: {part}", 0) + 1
+                active = [frozenset(np.flatnonzero(np.abs(lam) > 1e-3).tolist()) for _, lam in trace[-3:]]
+                changed += int(len(set(active)) > 1)
+        out[name] = {"solves": len(iterations), "mean_sqp_iterations": float(np.mean(iterations)), "ends": ends,
+                     "largest_last_step": dict(sorted(where.items(), key=lambda kv: -kv[1])),
+                     "active_set_changes_at_limit": changed}
+    return out
+
+
+def _cycles(robot, args) -> int:
+    """``--cycles N``: bench_cycles over the replayed states, one line per RTI set-up."""
+    states = _replayed_states(robot, args)
+    load0 = _load()
+    report = {"machine": _machine(), "load_start": load0, "horizon": args.cycles,
+              "cycles": bench_cycles(robot, states, args.cycles, _rti_variants(args)), "load_end": _load()}
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"RTI solves at N = {args.cycles} over {sum(len(v[1]) for v in states.values())} replayed states of scenarios "
+          f"{args.scaling_scenarios} (no budgets); load {load0} -> {report['load_end']}")
+    for name, d in report["cycles"].items():
+        print(f"  {name}: {d['mean_sqp_iterations']:.2f} SQP iterations a solve; ends {d['ends']}; active set changing "
+              f"in the last three iterations of {d['active_set_changes_at_limit']} of those at the limit")
+        print("    largest entry of the last step: " + ", ".join(f"{k} {v}" for k, v in d["largest_last_step"].items()))
+    return 0
+
+
+def _profile(robot, args) -> int:
+    """``--profile``: the breakdown table of bench_profile, on the first --scaling-steps states of
+    each --scaling-scenarios (visited by the N = 5 loop without budgets)."""
+    states = _replayed_states(robot, args)
+    load0 = _load()
+    variants = _rti_variants(args)
     report: dict[str, Any] = {"machine": _machine(), "load_start": load0,
                               "parts": bench_profile(robot, states, args.horizons, variants=variants), "load_end": _load()}
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
-    parts = ("linearisation_s", "qp_s", "hpipm_s", "line_search_s", "broad_phase_s", "safe_step_s", "rest_s", "total_s")
+    parts = ("linearisation_s", "qp_s", "hpipm_s", "line_search_s", "broad_phase_s", "safe_step_s", "rest_s", "total_s",
+             "max_total_s")
     print(f"RTI solve, CPU ms (medians per solve over {sum(len(v[1]) for v in states.values())} states of scenarios "
           f"{args.scaling_scenarios}, no budgets); load {load0} -> {report['load_end']}")
     print(f"  {'':<36}" + "".join(f"{p[:-2]:>14}" for p in parts) + f"{'SQP it':>9}{'QP it':>8}{'fail':>6}")

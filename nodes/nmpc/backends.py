@@ -113,6 +113,8 @@ class RtiBackend:
         jac_sp = self._lin.sparsity_out(1)
         self.profile: dict[str, float] = dict.fromkeys(PROFILE_KEYS, 0.0)   # the last solve's
         self._nu = 0.0                                                       # the merit's penalty weight
+        #: if a list, each SQP iteration appends (its QP step dw, the rows' multipliers): `mmpc bench --cycles`
+        self.trace: list[tuple[np.ndarray, np.ndarray]] | None = None
         self._qp = ca.conic("rti_qp", "hpipm", {"h": hess_qp.sparsity(), "a": jac_sp}, self._qp_options(ocp, config))
         # the stopping test looks at the step of the first rti_step_stages stages (all: None)
         n_test = config.rti_step_stages
@@ -167,6 +169,8 @@ class RtiBackend:
                 break
             lam_g = r["lam_a"].full().ravel()
             lam_w = r["lam_x"].full().ravel()
+            if self.trace is not None:
+                self.trace.append((dw, lam_g))
             c3 = clock()
             alpha = self._line_search(w, dw, g, lam_g, p) if cfg.rti_line_search else 1.0
             prof["line_search_s"] += clock() - c3
