@@ -373,3 +373,20 @@ def test_levenberg_marquardt_and_cycle_damping_end_the_two_cycles_at_a_long_hori
         at_limit[name] = sum(nmpc.solve(m, (s.p_ref, s.R_ref)).iterations >= 10 for m in states[:12])
     assert at_limit["full"] >= 8, at_limit
     assert at_limit["lm"] < at_limit["full"] and at_limit["damped"] < at_limit["full"], at_limit
+
+
+def test_trace_records_each_sqp_iteration(robot, scenarios, fast):
+    """RtiBackend.trace (for `mmpc bench --cycles`): one (QP step, multipliers) per SQP iteration; the
+    stopping test (rti_step_stages 1) reads the command's part of the last step; off again: nothing kept."""
+    s = scenarios[4]
+    fast.reset()
+    fast.backend.trace = []
+    r = fast.solve(start_of(robot, s), (s.p_ref, s.R_ref))
+    trace, fast.backend.trace = fast.backend.trace, None
+    assert r.success and len(trace) == r.iterations >= 1
+    dw, lam = trace[-1]
+    assert dw.shape == (fast.ocp.nw,) and lam.shape == fast.backend.lbg.shape
+    first = np.max(np.abs(dw[: fast.ocp.block]))
+    assert (first < fast.config.rti_step_tol) == r.converged
+    fast.solve(start_of(robot, s), (s.p_ref, s.R_ref))
+    assert fast.backend.trace is None
