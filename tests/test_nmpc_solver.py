@@ -40,7 +40,7 @@ def converging(robot):
     after 40 steps: measured), and the weight is not what the same-NLP test is about."""
     paper_S_p = {"S_p_collision": None}
     ipopt = Nmpc(robot, NmpcConfig(backend="ipopt", ipopt_tol=1e-12, max_iter=500, time_budget_s=None, **paper_S_p))
-    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, qp_tol=1e-12, **paper_S_p,
+    sqp = Nmpc(robot, NmpcConfig(backend="rti", rti_iterations=300, rti_step_tol=1e-11, rti_step_stages=None, qp_tol=1e-12, **paper_S_p,
                                  rti_iteration_budget_s=None,
                                  time_budget_s=None))
     return ipopt, sqp
@@ -231,8 +231,9 @@ def test_a_command_whose_path_crosses_the_singular_set_between_the_substeps_is_n
     assert not fast._step_keeps_manipulability(x_hat, u)
     assert fast._step_keeps_manipulability(x_hat, 0.0 * u)     # standing still keeps det
     assert fast._step_keeps_manipulability(x_hat, 0.05 * u)    # 0.4 mrad: det stays above 1e-5
-    # the points: at most singularity_check_step_rad apart at full speed
-    assert tau * np.max(robot.qdot_max_rad_s) / (fast._path_s.size + 1) <= cfg.singularity_check_step_rad
+    # the points (both ends among them): at most singularity_check_step_rad apart at full speed
+    assert fast._path_s[0] == 0.0 and fast._path_s[-1] == 1.0
+    assert tau * np.max(robot.qdot_max_rad_s) * float(np.max(np.diff(fast._path_s))) <= cfg.singularity_check_step_rad
 
 
 def test_a_command_that_would_cross_the_singularity_threshold_is_not_sent(robot, scenarios):
@@ -279,7 +280,7 @@ def _long_horizon_iterations(robot, scenarios, line_search: bool) -> list[int]:
     loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None, S_p_collision=None))
     states = run_scenario(s, loop, t_max_s=12 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states
     nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None,
-                                  rti_line_search=line_search, S_p_collision=None))
+                                  rti_line_search=line_search, S_p_collision=None, rti_step_stages=None))
     return [nmpc.solve(m, (s.p_ref, s.R_ref)).iterations for m in states[:12]]
 
 
@@ -337,3 +338,66 @@ def test_stopping_test_on_the_first_stages_stops_no_later(robot, scenarios):
                                       rti_line_search=True, rti_step_stages=stages))
         counts[stages] = [nmpc.solve(m, (s.p_ref, s.R_ref)).iterations for m in states]
     assert counts[1][0] <= counts[None][0] and sum(counts[1]) < sum(counts[None]), counts
+
+
+def test_levenberg_marquardt_keeps_the_fixed_point(robot, scenarios):
+    """rti_regularisation adds lm |dw|^2 / 2 to each QP: it changes the steps, not the SQP's fixed
+    points (the KKT points). From the converged solution of the plain Gauss-Newton SQP one regularised
+    iteration stays there, and away from it the regularised QP takes the shorter step. (The cycle
+    damping only scales a step: it cannot move a fixed point either.)"""
+    s = scenarios[3]
+    conv = dict(rti_iterations=300, rti_step_tol=1e-11, rti_step_stages=None, qp_tol=1e-12, collision_avoidance=False,
+                time_budget_s=None, rti_iteration_budget_s=None)
+    plain = Nmpc(robot, NmpcConfig(**conv))
+    m = run_scenario(s, plain, t_max_s=20 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states[-1]
+    plain.reset()
+    r = plain.solve(m, (s.p_ref, s.R_ref))
+    assert r.converged, r.status_text
+    p = plain.ocp.parameters(s.p_ref, s.R_ref)
+    w_opt = plain._w.copy()
+    first = dict(lbw=plain._lbw, ubw=plain._ubw, p=p, time_budget_s=None, max_iterations=1)
+    lm = Nmpc(robot, NmpcConfig(**conv, rti_regularisation=1.0))
+    lm.backend.lbg[:] = plain.backend.lbg
+    at_opt = lm.backend.solve(w_opt, plain._lam_g, plain._lam_w, **first)
+    assert at_opt.status == Status.SOLVED
+    assert np.max(np.abs(at_opt.w - w_opt)) < 1e-8
+    # away from it (the shifted guess of the next period): the regularised step is the shorter one
+    plain._shift_guess()
+    w0 = plain._w.copy()
+    step_plain = plain.backend.solve(w0, plain._lam_g, plain._lam_w, **first).w - w0
+    step_lm = lm.backend.solve(w0, plain._lam_g, plain._lam_w, **first).w - w0
+    assert 0.0 < np.linalg.norm(step_lm) < np.linalg.norm(step_plain)
+
+
+@pytest.mark.slow
+def test_levenberg_marquardt_and_cycle_damping_end_the_two_cycles_at_a_long_horizon(robot, scenarios):
+    """Full Gauss-Newton steps at N = 40 reverse every other iteration (measured: 68 of 80 replayed
+    solves end at the limit in a 2-cycle, README); the regularised and the damped SQP do not: fewer
+    solves at the iteration limit along the first states of scenario 7, with today's terminal weight."""
+    s = scenarios[7]
+    loop = Nmpc(robot, NmpcConfig(time_budget_s=None, rti_iteration_budget_s=None))
+    states = run_scenario(s, loop, t_max_s=12 * 0.15, hold_s=0.0, stop_when_settled=False, keep_states=True).states
+    at_limit = {}
+    for name, changes in (("full", {}), ("lm", {"rti_regularisation": 1.0}), ("damped", {"rti_cycle_damping": True})):
+        nmpc = Nmpc(robot, NmpcConfig(horizon=40, time_budget_s=None, rti_iteration_budget_s=None,
+                                      rti_step_stages=None, **changes))   # the test on the whole step
+        at_limit[name] = sum(nmpc.solve(m, (s.p_ref, s.R_ref)).iterations >= 10 for m in states[:12])
+    assert at_limit["full"] >= 8, at_limit
+    assert at_limit["lm"] < at_limit["full"] and at_limit["damped"] < at_limit["full"], at_limit
+
+
+def test_trace_records_each_sqp_iteration(robot, scenarios, fast):
+    """RtiBackend.trace (for `mmpc bench --cycles`): one (QP step, multipliers) per SQP iteration; the
+    stopping test (rti_step_stages 1) reads the command's part of the last step; off again: nothing kept."""
+    s = scenarios[4]
+    fast.reset()
+    fast.backend.trace = []
+    r = fast.solve(start_of(robot, s), (s.p_ref, s.R_ref))
+    trace, fast.backend.trace = fast.backend.trace, None
+    assert r.success and len(trace) == r.iterations >= 1
+    dw, lam = trace[-1]
+    assert dw.shape == (fast.ocp.nw,) and lam.shape == fast.backend.lbg.shape
+    first = np.max(np.abs(dw[: fast.ocp.block]))
+    assert (first < fast.config.rti_step_tol) == r.converged
+    fast.solve(start_of(robot, s), (s.p_ref, s.R_ref))
+    assert fast.backend.trace is None

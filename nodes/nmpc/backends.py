@@ -101,6 +101,10 @@ class RtiBackend:
             raise SolverError("rti: the objective's Hessian depends on w; the Gauss-Newton form assumes affine residuals")
         self._cost = ca.Function("rti_cost", [ws, ps], [f, grad_f], ["w", "p"], ["f", "grad_f"])
         self._hess = ca.Function("rti_hess", [ps], [hess_f], ["p"], ["H"])
+        # the QP's Hessian: H + lm I (Levenberg-Marquardt, rti_regularisation; lm = 0: H itself)
+        lm = config.rti_regularisation
+        hess_qp = hess_f + lm * ca.DM.eye(ocp.nw) if lm > 0 else hess_f
+        self._hess_qp = ca.Function("rti_hess_qp", [ps], [hess_qp], ["p"], ["H"]) if lm > 0 else None
         # f is quadratic in w: f(w) = f0 + c^T w + w^T H w / 2, grad f = c + H w. H, c, f0 are
         # computed once per reference; each iteration then needs no call for the objective.
         self._quad_p: np.ndarray | None = None        # the reference H, c, f0 are for (None: none yet)
@@ -111,7 +115,9 @@ class RtiBackend:
         jac_sp = self._lin.sparsity_out(1)
         self.profile: dict[str, float] = dict.fromkeys(PROFILE_KEYS, 0.0)   # the last solve's
         self._nu = 0.0                                                       # the merit's penalty weight
-        self._qp = ca.conic("rti_qp", "hpipm", {"h": hess_f.sparsity(), "a": jac_sp}, self._qp_options(ocp, config))
+        #: if a list, each SQP iteration appends (its QP step dw, the rows' multipliers): `mmpc bench --cycles`
+        self.trace: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self._qp = ca.conic("rti_qp", "hpipm", {"h": hess_qp.sparsity(), "a": jac_sp}, self._qp_options(ocp, config))
         # the stopping test looks at the step of the first rti_step_stages stages (all: None)
         n_test = config.rti_step_stages
         self._step_test_n = ocp.nw if n_test is None or n_test >= ocp.N else n_test * ocp.block
@@ -138,12 +144,13 @@ class RtiBackend:
         status, text, converged, it = Status.SOLVED, "rti step", False, 0
         prof = self.profile = dict.fromkeys(PROFILE_KEYS, 0.0)   # CPU s of this solve, by part
         clock = time.process_time
+        dw_prev: np.ndarray | None = None
         for it in range(1, n_iter + 1):
             c0 = clock()
             g, jac_g = self._lin(w, p)
             g = g.full().ravel()
             c1 = clock()
-            r = self._qp(h=self._H, g=self._c + self._H_times(w), a=jac_g, lba=self.lbg - g, uba=self.ubg - g,
+            r = self._qp(h=self._H_qp, g=self._c + self._H_times(w), a=jac_g, lba=self.lbg - g, uba=self.ubg - g,
                          lbx=lbw - w, ubx=ubw - w)
             stats = self._qp.stats()
             c2 = clock()
@@ -164,9 +171,15 @@ class RtiBackend:
                 break
             lam_g = r["lam_a"].full().ravel()
             lam_w = r["lam_x"].full().ravel()
+            if self.trace is not None:
+                self.trace.append((dw, lam_g))
             c3 = clock()
             alpha = self._line_search(w, dw, g, lam_g, p) if cfg.rti_line_search else 1.0
             prof["line_search_s"] += clock() - c3
+            if cfg.rti_cycle_damping and dw_prev is not None and float(dw @ dw_prev) < -0.5 * float(
+                    np.linalg.norm(dw) * np.linalg.norm(dw_prev)):
+                alpha *= 0.5      # the step reverses the last one (a 2-cycle): to the middle of the two
+            dw_prev = dw
             w += alpha * dw if alpha != 1.0 else dw
             if np.max(np.abs(dw[: self._step_test_n])) < cfg.rti_step_tol:
                 converged, text = True, f"converged (step < {cfg.rti_step_tol:g})"
@@ -217,6 +230,7 @@ class RtiBackend:
     def _set_reference(self, p: np.ndarray) -> None:
         """The objective's quadratic form for reference p (the Gauss-Newton Hessian H, exact here)."""
         self._H = self._hess(p)
+        self._H_qp = self._hess_qp(p) if self._hess_qp is not None else self._H
         rows, cols = self._H.sparsity().get_triplet()
         self._H_rows, self._H_cols = np.asarray(rows), np.asarray(cols)
         self._H_vals = np.asarray(self._H.nonzeros())

@@ -139,6 +139,17 @@ class NmpcConfig:
                                      backtrack each SQP step on the exact-penalty merit function
                                      (halving, at most this many trials): full Gauss-Newton steps
                                      cycle at long horizons (issue 14; README)
+      rti_step_stages                ... the stopping test looks at the step of the first this many
+                                     stages (None: the whole step). 1 (issue 14): the command's step;
+                                     the tail's steps (the end state's joints, weakly determined, and
+                                     2-cycles at long horizons) converge over the next periods.
+                                     Measured on the eight N = 5 loops: the same settling times and
+                                     rest points, 3.36 -> 2.76 iterations a solve (README)
+      rti_regularisation             lm of a Levenberg-Marquardt term lm |dw|^2 / 2 in each SQP step's QP
+                                     (a proximal step: the fixed points, the KKT points, are the same;
+                                     0: the Gauss-Newton step itself; issue 14, README)
+      rti_cycle_damping              a step that reverses the last one (cosine < -0.5: the 2-cycles of
+                                     full Gauss-Newton steps at long horizons) is halved
       shift_simulate_tail            the warm start's new last state is the model's successor of the
                                      shifted last state under the repeated last control (its defect
                                      zero), not a copy of it (issue 14)
@@ -201,8 +212,10 @@ class NmpcConfig:
     rti_keep_iterate: bool = True
     rti_line_search: bool = False
     shift_simulate_tail: bool = False
-    rti_step_stages: int | None = None
+    rti_step_stages: int | None = 1
     rti_line_search_steps: int = 4
+    rti_regularisation: float = 0.0
+    rti_cycle_damping: bool = False
     qp_max_iter: int = 50
     qp_tol: float = 1e-10
     max_iter: int = 200
@@ -234,6 +247,13 @@ class NmpcConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise bad(name, "an integer >= 1")
+        if not (isinstance(self.rti_regularisation, (int, float)) and math.isfinite(self.rti_regularisation)
+                and self.rti_regularisation >= 0):
+            raise bad("rti_regularisation", "a finite number >= 0")
+        if self.rti_step_stages is not None and not (isinstance(self.rti_step_stages, int)
+                                                     and not isinstance(self.rti_step_stages, bool)
+                                                     and self.rti_step_stages >= 1):
+            raise bad("rti_step_stages", "an integer >= 1 or None")
         for name in ("time_budget_s", "rti_iteration_budget_s"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
