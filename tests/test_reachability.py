@@ -65,7 +65,7 @@ def test_the_contact_rows_admit_every_table1_start_and_forbid_a_folded_arm(varia
     study = ReachabilityStudy(variant)
     try:
         q = ca.SX.sym("q", 7)
-        rows = ca.Function("rows", [q], [ca.vertcat(*study._contact_rows(q, ca.DM([0, 0, 0.127]), ca.DM.eye(3), 0.0))])
+        rows = ca.Function("rows", [q], [ca.vertcat(*study.ik.contact_rows(q, ca.DM([0, 0, 0.127]), ca.DM.eye(3), 0.0))])
         for sc in load_scenarios(variant=variant).values():
             assert float(ca.mmin(rows(sc.initial_q))) > 0.0, f"{variant} scenario {sc.id}'s start violates a contact row"
         folded = np.array([0.0, 1.9, 0.0, 3.0, 0.0, 0.0, 0.0])   # shoulder forward, elbow fully bent: into the chassis

@@ -11,8 +11,8 @@ is at the goal (|e_p| < 1e-4 m, E^theta = 3 - tr(R R_r^T) < 1e-8, eq. 16), with 
 and det(J J^T) at or above the OCP's singularity threshold (``NmpcConfig.singularity_threshold``,
 2 eps: the stages' value, eq. 15e)?
 
-The method: one inverse-kinematics NLP (CasADi SX kinematics of ``mmpc.model.symbolic`` and
-``mmpc.model.collision``, solved by IPOPT) from many seeded random starts,
+The method: one inverse-kinematics NLP (``mmpc.model.ik.ContactFreeIk``, the one implementation the
+planner's posture recovery uses too: CasADi SX kinematics, IPOPT) from many seeded random starts,
 
     min_{x, y, yaw, q}  |p_world_ee - p_r|^2 + (3 - tr(R_world_ee R_r^T))      (1 m^2 ~ 1 of E^theta)
     s.t.  q_lower <= q <= q_upper,   det(J J^T) >= threshold,
@@ -38,43 +38,23 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from dataclasses import asdict, dataclass, field
-from typing import Any, Sequence
+from typing import Sequence
 
-import casadi as ca
 import numpy as np
 
 from mmpc.errors import ConfigError
-from mmpc.model.collision import INFLATION_M, CollisionModel
-from mmpc.model.obstacles import Obstacle, footprint_signed_distance_sx, signed_distance_sx, size3
+from mmpc.model.collision import INFLATION_M
+from mmpc.model.ik import CONSTRAINED_PAIRS, ORI_TOL, POS_TOL_M, ContactFreeIk
+from mmpc.model.obstacles import Obstacle
 from mmpc.model.pose import orientation_error_metric, rot_zyx
-from mmpc.model.robot import cached_robot
-from mmpc.model.symbolic import symbolic_kinematics
-from mmpc.model.variants import VARIANTS, check_variant, srdf_path
+from mmpc.model.variants import VARIANTS
 
 __all__ = ["POS_TOL_M", "ORI_TOL", "CONSTRAINED_PAIRS", "ReachPose", "ReachResult", "ReachabilityStudy",
            "study_table1", "markdown_table", "parse_pose"]
 
-POS_TOL_M = 1e-4   # |p_world_ee - p_r| of a pose that reaches the goal, m
-ORI_TOL = 1e-8     # E^theta of a pose that reaches the goal (an angle of about 1e-4 rad)
 DEFAULT_SEEDS = 60
-
-#: Which covering spheres are kept off which bodies. From the measurement with the exact shapes
-#: over random q (prompts/collision_api.md; tests/test_model_collision.py): the chassis meets
-#: wam_link3..7, the wheels wam_link4..7, the floor wam_link5..7, the WAM base wam_link6..7,
-#: wam_link3 meets wam_link6..7; the wrist bodies never meet each other (and their inflated
-#: spheres would overlap at rest), the shoulder links (1, 2) never leave their place. Here the
-#: floor and the wheels take wam_link3..7 (harmless where they cannot meet, safer where the
-#: measurement's random q missed a corner). Only pairs the SRDF checks are constrained.
-CONSTRAINED_PAIRS: dict[str, tuple[str, ...]] = {
-    "base_link": ("wam_link3", "wam_link4", "wam_link5", "wam_link6", "wam_link7"),
-    "wheel": ("wam_link3", "wam_link4", "wam_link5", "wam_link6", "wam_link7"),
-    "floor": ("wam_link3", "wam_link4", "wam_link5", "wam_link6", "wam_link7"),
-    "wam_base": ("wam_link6", "wam_link7"),
-    "wam_link3": ("wam_link6", "wam_link7"),
-}
 
 
 def _singularity_threshold() -> float:
@@ -143,125 +123,20 @@ class ReachabilityStudy:
 
     def __init__(self, variant: str = "paper", *, collision: bool = True, inflation_m: float = INFLATION_M,
                  obstacles: Sequence[Obstacle] = (), margin_m: float = 0.0, threshold: float | None = None):
-        self.variant = check_variant(variant)
-        self.collision = bool(collision)
-        self.inflation_m = float(inflation_m)
-        self.obstacles = tuple(obstacles)
-        self.threshold = _singularity_threshold() if threshold is None else float(threshold)
-        self.robot = cached_robot(variant)
-        kin = symbolic_kinematics(variant)
-        self.col = CollisionModel(self.robot, srdf_path(variant).read_text(), inflation_m, kinematics=kin)
+        threshold = _singularity_threshold() if threshold is None else float(threshold)
+        self.ik = ContactFreeIk(variant, threshold, collision=collision, inflation_m=inflation_m, obstacles=obstacles,
+                                margin_m=margin_m)
+        self.variant, self.collision, self.inflation_m = self.ik.variant, self.ik.collision, self.ik.inflation_m
+        self.obstacles, self.threshold, self.robot = self.ik.obstacles, self.ik.threshold, self.ik.robot
         self._checker = None
 
-        w = ca.SX.sym("w", 10)              # x_m, y_m, yaw_rad, q (7)
-        x, y, yaw, q = w[0], w[1], w[2], w[3:10]
-        p_goal, R_goal = ca.SX.sym("p_goal", 3), ca.SX.sym("R_goal", 3, 3)
-        c, s = ca.cos(yaw), ca.sin(yaw)
-        R_wb = ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
-        p_wb = ca.vertcat(x, y, self.robot.base_height_m)
-        p_be, R_be = kin.fk_base_ee_fn(q)
-        p_we, R_we = p_wb + R_wb @ p_be, R_wb @ R_be
-        e_p = p_we - p_goal
-        E_theta = 3 - ca.trace(R_we @ R_goal.T)                      # eq. (16)
-        f = ca.sumsqr(e_p) + E_theta
-
-        g, lbg = [], []
-        # det(J J^T) >= threshold (eq. 15e with the OCP's stage value), scaled to order 1; a
-        # hair above it so the exact check (>= threshold) passes at IPOPT's tolerance
-        g.append(kin.manipulability_fn(q) / self.threshold)
-        lbg.append(1.0 + 1e-4)
-        if self.collision:
-            g_col = self._contact_rows(q, p_wb, R_wb, margin_m)
-            g += g_col
-            lbg += [1e-6] * len(g_col)
-        self._n_rows = len(g)
-        P = ca.vertcat(p_goal, ca.vec(R_goal))
-        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-14,
-                "ipopt.acceptable_tol": 1e-10, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 300,
-                "ipopt.constr_viol_tol": 1e-8}
-        self.solver = ca.nlpsol("reach_ik", "ipopt", {"x": w, "p": P, "f": f, "g": ca.vertcat(*g)}, opts)
-        # the second IK, for a goal out of reach: the least position error with the orientation
-        # held at the goal's (E^theta <= ORI_TOL / 2), under the same constraints
-        self.solver_position = ca.nlpsol("reach_ik_position", "ipopt",
-                                         {"x": w, "p": P, "f": ca.sumsqr(e_p), "g": ca.vertcat(*g, E_theta / ORI_TOL)},
-                                         opts)
-        self.lbx = np.r_[-np.inf, -np.inf, -2 * math.pi, self.robot.q_lower]
-        self.ubx = np.r_[np.inf, np.inf, 2 * math.pi, self.robot.q_upper]
-        self.lbg = np.array(lbg)
-        self.fk_fn = ca.Function("fk_world", [w], [p_we, R_we])
-
-    def _contact_rows(self, q, p_wb, R_wb, margin_m: float) -> list:
-        """Signed distance minus radius minus margin, one row a (sphere, body) pair that can meet."""
-        col = self.col
-        C = col.sphere_centers_base_sx(q)                      # 3 x n in base_link
-        links, radii = list(col.sphere_links), col.sphere_radii_m
-        checked = {frozenset(p) for p in col.checked_pairs}
-        rows = []
-        poses0 = self.robot.link_poses_base(np.zeros(7))
-        for body, arm in CONSTRAINED_PAIRS.items():
-            for i, link in enumerate(links):
-                if link not in arm:
-                    continue
-                ci, ri = C[:, i], radii[i] + margin_m
-                if body == "floor":
-                    rows.append(ci[2] - col.floor_z_base_m - ri)
-                elif body in ("base_link", "wam_base"):
-                    if frozenset((body, link)) not in checked:
-                        continue
-                    for b, centre, size in col.base_boxes():
-                        if b == body:
-                            rows.append(signed_distance_sx("box", ci, ca.DM(centre), ca.DM(size), 0.0) - ri)
-                elif body == "wheel":
-                    for b in col.base_links:
-                        if not b.startswith("wheel_") or frozenset((b, link)) not in checked:
-                            continue
-                        p_b, R_b = poses0[b]
-                        for prim in col.primitives[b]:
-                            R_bs = R_b @ prim.R_link_shape           # the wheel's axis is its shape's z
-                            o = p_b + R_b @ np.asarray(prim.xyz_m)
-                            local = ca.DM(R_bs.T) @ (ci - ca.DM(o))   # the cylinder upright at the origin
-                            rows.append(signed_distance_sx("cylinder", local, ca.DM.zeros(3),
-                                                           ca.DM([prim.size_m[0], prim.size_m[1], 0.0]), 0.0) - ri)
-                else:  # another arm link's spheres
-                    if frozenset((body, link)) not in checked:
-                        continue
-                    for j, other in enumerate(links):
-                        if other == body:
-                            rows.append(ca.norm_2(ci - C[:, j]) - ri - radii[j])
-        for ob in self.obstacles:                               # every sphere, and the base's footprint
-            ob_centre, ob_size = ca.DM(ob.center_world_m), ca.DM(size3(ob))
-            for i in range(len(links)):
-                p_i = p_wb + R_wb @ C[:, i]
-                rows.append(signed_distance_sx(ob.kind, p_i, ob_centre, ob_size, ob.yaw_rad) - radii[i] - margin_m)
-            top_world = self.robot.base_height_m + float(col.chassis_box[0][2] + col.chassis_box[1][2] / 2)
-            if ob.bottom_world_m < top_world:
-                fc, fr = col.footprint_circles()
-                for k in range(len(fc)):
-                    p_k = p_wb[0:2] + R_wb[0:2, 0:2] @ ca.DM(fc[k])
-                    rows.append(footprint_signed_distance_sx(ob.kind, p_k, ob_centre, ob_size, ob.yaw_rad) - fr - margin_m)
-        return rows
-
-    # ------------------------------------------------------------------ one seed
     def solve_from(self, p_goal, R_goal, w0, orientation_held: bool = False) -> tuple[np.ndarray, str]:
-        """IPOPT from ``w0`` (10: x, y, yaw, q); (w*, IPOPT's return status). ``orientation_held``:
-        the second IK (least position error at the goal's orientation)."""
-        P = np.r_[np.asarray(p_goal, float), np.asarray(R_goal, float).reshape(-1, order="F")]
-        solver = self.solver_position if orientation_held else self.solver
-        lbg = np.r_[self.lbg, -np.inf] if orientation_held else self.lbg
-        ubg = np.r_[np.full(len(self.lbg), np.inf), 0.5] if orientation_held else np.inf
-        sol = solver(x0=w0, p=P, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
-        return np.array(sol["x"]).reshape(-1), str(solver.stats().get("return_status", ""))
+        """IPOPT from ``w0`` (``ContactFreeIk.solve_from``)."""
+        return self.ik.solve_from(p_goal, R_goal, w0, orientation_held)
 
     def seed(self, p_goal, rng: np.random.Generator) -> np.ndarray:
-        """A random start: q uniform within the limits, yaw uniform, the base placed so that the
-        tool is above or below the goal."""
-        lo, hi = self.robot.q_lower, self.robot.q_upper
-        q = lo + (hi - lo) * rng.uniform(0.02, 0.98, 7)
-        yaw = rng.uniform(-math.pi, math.pi)
-        p_be, _ = self.robot.fk_base_ee(q)
-        c, s = math.cos(yaw), math.sin(yaw)
-        xy = np.asarray(p_goal, float)[:2] - np.array([c * p_be[0] - s * p_be[1], s * p_be[0] + c * p_be[1]])
-        return np.r_[xy, yaw, q]
+        """A random start (``ContactFreeIk.seed``)."""
+        return self.ik.seed(p_goal, rng)
 
     # ------------------------------------------------------------------ the exact check
     @property

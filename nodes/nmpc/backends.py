@@ -129,7 +129,7 @@ class RtiBackend:
               p: np.ndarray, time_budget_s: float | None, max_iterations: int | None = None) -> SolveOutcome:
         cfg = self.config
         t0 = time.perf_counter()
-        if self._quad_p is None or not np.array_equal(self._quad_p, p[:self.ocp.np_ref]):
+        if self._quad_p is None or not np.array_equal(self._quad_p, p[:self.ocp.np_cost]):
             self._set_reference(p)
         w, lam_g, lam_w = w0.copy(), lam_g0.copy(), lam_w0.copy()
         n_iter = max_iterations or cfg.rti_iterations
@@ -220,7 +220,7 @@ class RtiBackend:
         self._H_vals = np.asarray(self._H.nonzeros())
         f0, c = self._cost(np.zeros(self.ocp.nw), p)
         self._f0, self._c = float(f0), c.full().ravel()
-        self._quad_p = p[:self.ocp.np_ref].copy()
+        self._quad_p = p[:self.ocp.np_cost].copy()
 
 
 class IpoptBackend:

@@ -107,6 +107,11 @@ class NmpcConfig:
       collision_self_margin_m        the same for the rows of the robot's own body and the floor:
                                      functions of q alone, which integrates exactly, so only the
                                      dip between their samples counts (measured, README)
+      posture_term                   the OCP carries a posture term w_q |q_k - q_ref|^2 over its
+                                     stages 1..N, q_ref and w_q parameters of each solve
+                                     (``Nmpc.set_posture``; the planner's posture recovery, issue 18):
+                                     w_q = 0 unless set, and then the OCP's numbers are the paper's
+                                     bit for bit (tests/test_nmpc_posture.py). False: not built at all
       collision_substeps             the self rows (q only) at this many points of each period
                                      (the last one the period's end); obstacles at the end points
       collision_rows_self, collision_rows_world, collision_rows_footprint
@@ -181,6 +186,7 @@ class NmpcConfig:
     collision_margin_m: float = 0.015
     collision_self_margin_m: float = 0.01
     collision_substeps: int = 2
+    posture_term: bool = True
     collision_rows_self: int = 6
     collision_rows_world: int = 4
     collision_rows_footprint: int = 2

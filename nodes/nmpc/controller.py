@@ -34,6 +34,7 @@ from typing import Literal
 
 import numpy as np
 
+from mmpc.errors import ConfigError
 from mmpc.model.mecanum import scale_to_wheel_limit
 from mmpc.model.metrics import integrate_base_pose, u_violation
 from mmpc.model.pose import project_so3, rotation_angle
@@ -145,6 +146,7 @@ class Nmpc:
         self._ref: tuple[np.ndarray, np.ndarray] | None = None
         self._predict = ocp.model.f_mm_fn
         self._obstacles: tuple[Obstacle, ...] = ()
+        self._posture: tuple[np.ndarray, float] | None = None   # (q_ref rad, w_q) of the OCP's posture term
         # the next-instant checks' points along a period's joint path (_path_min): at most
         # singularity_check_step_rad apart at full speed, the OCP's substeps among them
         M = config.singularity_substeps
@@ -169,6 +171,23 @@ class Nmpc:
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
         return self._obstacles
+
+    def set_posture(self, q_ref: np.ndarray | None, weight: float = 0.0) -> None:
+        """The OCP's posture term w_q |q_k - q_ref|^2 from the next solve on (None or weight 0: off,
+        the OCP of eq. 15 as it is). Raises ConfigError without ``posture_term`` or on a bad value."""
+        if q_ref is None or weight == 0.0:
+            self._posture = None
+            return
+        q = np.asarray(q_ref, float).reshape(-1)
+        if not self.ocp.posture:
+            raise ConfigError("Nmpc.set_posture: NmpcConfig 'posture_term' is false (the OCP has no posture term)")
+        if q.shape != (7,) or not np.all(np.isfinite(q)) or not (math.isfinite(weight) and weight > 0.0):
+            raise ConfigError(f"Nmpc.set_posture: expected 7 finite joint angles and a weight > 0, got {q_ref!r}, {weight!r}")
+        self._posture = (q.copy(), float(weight))
+
+    @property
+    def posture(self) -> tuple[np.ndarray, float] | None:
+        return self._posture
 
     @property
     def compile_info(self):
@@ -215,7 +234,7 @@ class Nmpc:
             X_guess, _ = ocp.unpack(self._w)
             collision_params = ocp.collision.select(X_guess, self._obstacles)
         self.profile = {"broad_phase_s": time.process_time() - c0}
-        p = ocp.parameters(P_ref, R_refs, collision_params)
+        p = ocp.parameters(P_ref, R_refs, collision_params, self._posture)
         budget = cfg.time_budget_s
         out = self.backend.solve(self._w, self._lam_g, self._lam_w, self._lbw, self._ubw, p, budget)
         self.profile.update(getattr(self.backend, "profile", {}))

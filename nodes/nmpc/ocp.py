@@ -10,10 +10,11 @@
 
 x is the prediction state of eq. (11) (``mmpc.model.prediction``: p_world_ee, theta =
 f(R_world_ee), q, base yaw; 20 numbers), u the control (base twist, joint speeds; 10), s the
-slacks of stage k's soft rows. The parameter p = [r_0, ..., r_N, obstacle slots], r_k = [p_ref,k
-(3), f(R_ref,k) (9)], holds one reference a stage (the preview of a trajectory, issue 17; a set
-point is the same pose at every stage) and the obstacles, set before each solve; the measured
-state x_hat enters through the bounds of x_0.
+slacks of stage k's soft rows. The parameter p = [r_0, ..., r_N, q_ref, w_q, obstacle slots], r_k =
+[p_ref,k (3), f(R_ref,k) (9)], holds one reference a stage (the preview of a trajectory, issue 17; a
+set point is the same pose at every stage), the posture term's target and weight (``posture_term``:
+w_q |q_k - q_ref|^2 added over the stages 1..N, zero unless the planner's posture recovery sets it)
+and the obstacles, set before each solve; the measured state x_hat enters through the bounds of x_0.
 
 **Soft state rows** (``soft_constraints``, issue 18): each state row is scaled to O(1)
 (log det(J J^T) in nepers, or det / eps; distances and the box in cm) and softened,
@@ -55,6 +56,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from mmpc.errors import ConfigError
 from mmpc.model.collision import collision_model
 from mmpc.model.prediction import NU, NX, PredictionModel, PredictionState
 from mmpc.model.prediction import ControlIndex as UI  # named views of the 10-control (u, qdot)
@@ -64,9 +66,10 @@ from mmpc.model.symbolic import SymbolicKinematics
 from mmpc.nmpc.collision_rows import CM_PER_M, CollisionRows
 from mmpc.nmpc.config import NmpcConfig
 
-__all__ = ["NmpcOcp", "NP_REF", "ldl_pivots", "StageFunctions"]
+__all__ = ["NmpcOcp", "NP_REF", "NP_POSTURE", "ldl_pivots", "StageFunctions"]
 
 NP_REF = 12  # parameters of the reference of one stage: p_ref (3), f(R_ref) (9); N+1 of them
+NP_POSTURE = 8  # the posture term's: q_ref (7), w_q (1)
 _INF = np.inf
 
 
@@ -128,7 +131,9 @@ class NmpcOcp:
                                            config.collision_rows_self, config.collision_rows_world,
                                            config.collision_rows_footprint)
         self.np_ref = NP_REF * (N + 1)                 # the references of stages 0..N
-        self.np = self.np_ref + (self.collision.n_params if self.collision is not None else 0)
+        self.posture = bool(config.posture_term)
+        self.np_cost = self.np_ref + (NP_POSTURE if self.posture else 0)   # what the objective depends on
+        self.np = self.np_cost + (self.collision.n_params if self.collision is not None else 0)
         # slacks per stage: one per (row kind, point of the period)
         M, Mc = config.singularity_substeps, config.collision_substeps
         keys: list[tuple[str, int]] = []
@@ -185,15 +190,22 @@ class NmpcOcp:
         w[self.N * self.block:] = X[self.N]
         return w
 
-    def parameters(self, p_ref: np.ndarray, R_ref: np.ndarray, collision_params: np.ndarray | None = None) -> np.ndarray:
-        """p = [r_0, ..., r_N, the collision rows' parameters], r_k = [p_ref,k, f(R_ref,k)] (eq. 4: the
-        columns stacked). ``p_ref`` (3,) and ``R_ref`` (3, 3) are a set point (the same at every stage),
-        (N+1, 3) and (N+1, 3, 3) one pose a stage. Collision parameters: ``CollisionRows.select``'s
-        (the broad phase's choice); if None, the first self rows, no obstacle."""
+    def parameters(self, p_ref: np.ndarray, R_ref: np.ndarray, collision_params: np.ndarray | None = None,
+                   posture: tuple[np.ndarray, float] | None = None) -> np.ndarray:
+        """p = [r_0, ..., r_N, q_ref, w_q, the collision rows' parameters], r_k = [p_ref,k, f(R_ref,k)]
+        (eq. 4: the columns stacked). ``p_ref`` (3,) and ``R_ref`` (3, 3) are a set point (the same at
+        every stage), (N+1, 3) and (N+1, 3, 3) one pose a stage. ``posture``: (q_ref (7) rad, w_q), None:
+        the term off (w_q = 0). Collision parameters: ``CollisionRows.select``'s (the broad phase's
+        choice); if None, the first self rows, no obstacle."""
         n = self.N + 1
         P = np.broadcast_to(np.asarray(p_ref, float).reshape(-1, 3), (n, 3))
         R = np.broadcast_to(np.asarray(R_ref, float).reshape(-1, 3, 3), (n, 3, 3))
         ref = np.concatenate([P, R.transpose(0, 2, 1).reshape(n, 9)], axis=1).reshape(-1)  # row k: [p_k, f(R_k)]
+        if self.posture:
+            q_ref, w_q = (np.zeros(7), 0.0) if posture is None else posture
+            ref = np.concatenate([ref, np.asarray(q_ref, float).reshape(7), [float(w_q)]])
+        elif posture is not None and float(posture[1]) != 0.0:
+            raise ConfigError("NmpcOcp.parameters: a posture weight needs NmpcConfig 'posture_term': true")
         col = self.collision
         if col is None:
             return ref
@@ -245,6 +257,11 @@ class NmpcOcp:
                 J += ca.dot(rho, s) + 0.5 * cfg.slack_hessian * ca.dot(s, s)   # exact penalty rho |s|_1, s >= 0
         e_p, e_th = errors(w[self.x_slice(N)], N)
         J += ca.dot(Sp * e_p, e_p) + ca.dot(Sth * e_th, e_th)               # J_f, the terminal cost
+        if self.posture:                # w_q |q_k - q_ref|^2 over stages 1..N (x_0 is measured): the posture term
+            q_ref, w_q = p[self.np_ref:self.np_ref + 7], p[self.np_ref + 7]
+            for k in range(1, N + 1):
+                e_q = w[self.x_slice(k)][XI.q] - q_ref
+                J += w_q * ca.dot(e_q, e_q)
         return J
 
     @property
@@ -267,7 +284,7 @@ class NmpcOcp:
         col = self.collision
         if col is not None:
             n_s = col.k_self * col.n_self
-            S_self, P_world = p[self.np_ref:self.np_ref + n_s], p[self.np_ref + n_s:]
+            S_self, P_world = p[self.np_cost:self.np_cost + n_s], p[self.np_cost + n_s:]
         M, Mc = cfg.singularity_substeps, cfg.collision_substeps
         # --- dynamics (15b): multiple shooting, x_{k+1} = f_mm(x_k, u_k), eq. (11)
         for k in range(N):
