@@ -41,7 +41,7 @@ def test_the_posture_term_at_zero_weight_leaves_the_closed_loop_bit_identical(ro
     sc = load_scenarios()[4]
     with_term = Nmpc(robot, NmpcConfig(backend=backend, posture_term=True, **LOCKSTEP))
     without = Nmpc(robot, NmpcConfig(backend=backend, posture_term=False, **LOCKSTEP))
-    assert with_term.ocp.np == without.ocp.np + 8
+    assert with_term.ocp.np == without.ocp.np + 9
     steps = 30 if backend == "rti" else 8
     np.testing.assert_array_equal(_loop(robot, with_term, sc, steps), _loop(robot, without, sc, steps))
 
@@ -55,10 +55,18 @@ def test_the_objective_adds_w_q_times_the_squared_joint_error_over_stages_1_to_N
     sc = load_scenarios()[1]
     q_ref, w_q = rng.normal(size=7), 0.7
     base = float(f(w0, ocp.parameters(sc.p_ref, sc.R_ref)))
-    on = float(f(w0, ocp.parameters(sc.p_ref, sc.R_ref, posture=(q_ref, w_q))))
-    X, _ = ocp.unpack(w0)
+    on = float(f(w0, ocp.parameters(sc.p_ref, sc.R_ref, posture=(q_ref, w_q, 1.0))))
+    X, U = ocp.unpack(w0)
     expected = w_q * sum(float(np.sum((X[k, XI.q] - q_ref) ** 2)) for k in range(1, ocp.N + 1))
     assert on - base == pytest.approx(expected, rel=1e-12)
+    # the pose scale multiplies the pose terms of (13) only, not R's nor the slacks'
+    R_part = float(np.sum(ocp.config.R_diag * U * U))
+    slack = ocp.slacks(w0)
+    s_part = float(np.sum(ocp.slack_penalties * slack) + 0.5 * ocp.config.slack_hessian * np.sum(slack * slack))
+    zero_pose = float(f(w0, ocp.parameters(sc.p_ref, sc.R_ref, posture=(q_ref, w_q, 0.0))))
+    assert zero_pose == pytest.approx(R_part + s_part + expected, rel=1e-10)
+    half = float(f(w0, ocp.parameters(sc.p_ref, sc.R_ref, posture=(q_ref, w_q, 0.5))))
+    assert half == pytest.approx(zero_pose + 0.5 * (base - R_part - s_part), rel=1e-10)
 
 
 def test_both_backends_reach_the_same_optimum_with_the_posture_term_on(robot):
@@ -73,7 +81,7 @@ def test_both_backends_reach_the_same_optimum_with_the_posture_term_on(robot):
                                  rti_iteration_budget_s=None, time_budget_s=None, **paper_S_p))
     results = []
     for nmpc in (ipopt, sqp):
-        nmpc.set_posture(q_ref, 5.0)
+        nmpc.set_posture(q_ref, 5.0, 0.3)
         r = nmpc.solve(m, (sc.p_ref, sc.R_ref))
         assert r.status == Status.SOLVED and r.converged, r.status_text
         results.append(r)
@@ -109,3 +117,5 @@ def test_set_posture_refuses_bad_values_and_an_ocp_without_the_term(robot):
         on.set_posture(np.zeros(6), 1.0)
     with pytest.raises(ConfigError, match="weight > 0"):
         on.set_posture(np.zeros(7), -1.0)
+    with pytest.raises(ConfigError, match="pose scale"):
+        on.set_posture(np.zeros(7), 1.0, -0.5)

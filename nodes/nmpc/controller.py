@@ -146,7 +146,7 @@ class Nmpc:
         self._ref: tuple[np.ndarray, np.ndarray] | None = None
         self._predict = ocp.model.f_mm_fn
         self._obstacles: tuple[Obstacle, ...] = ()
-        self._posture: tuple[np.ndarray, float] | None = None   # (q_ref rad, w_q) of the OCP's posture term
+        self._posture: tuple[np.ndarray, float, float] | None = None   # (q_ref rad, w_q, s_pose): posture term
         # the next-instant checks' points along a period's joint path (_path_min): at most
         # singularity_check_step_rad apart at full speed, the OCP's substeps among them
         M = config.singularity_substeps
@@ -172,21 +172,24 @@ class Nmpc:
     def obstacles(self) -> tuple[Obstacle, ...]:
         return self._obstacles
 
-    def set_posture(self, q_ref: np.ndarray | None, weight: float = 0.0) -> None:
-        """The OCP's posture term w_q |q_k - q_ref|^2 from the next solve on (None or weight 0: off,
-        the OCP of eq. 15 as it is). Raises ConfigError without ``posture_term`` or on a bad value."""
+    def set_posture(self, q_ref: np.ndarray | None, weight: float = 0.0, pose_scale: float = 1.0) -> None:
+        """The OCP's posture term w_q |q_k - q_ref|^2 from the next solve on, with the pose terms of
+        (13) scaled by ``pose_scale`` (None or weight 0: off, the OCP of eq. 15 as it is). Raises
+        ConfigError without ``posture_term`` or on a bad value."""
         if q_ref is None or weight == 0.0:
             self._posture = None
             return
         q = np.asarray(q_ref, float).reshape(-1)
         if not self.ocp.posture:
             raise ConfigError("Nmpc.set_posture: NmpcConfig 'posture_term' is false (the OCP has no posture term)")
-        if q.shape != (7,) or not np.all(np.isfinite(q)) or not (math.isfinite(weight) and weight > 0.0):
-            raise ConfigError(f"Nmpc.set_posture: expected 7 finite joint angles and a weight > 0, got {q_ref!r}, {weight!r}")
-        self._posture = (q.copy(), float(weight))
+        if q.shape != (7,) or not np.all(np.isfinite(q)) or not (math.isfinite(weight) and weight > 0.0) \
+                or not (math.isfinite(pose_scale) and pose_scale >= 0.0):
+            raise ConfigError(f"Nmpc.set_posture: expected 7 finite joint angles, a weight > 0 and a pose scale >= 0, "
+                              f"got {q_ref!r}, {weight!r}, {pose_scale!r}")
+        self._posture = (q.copy(), float(weight), float(pose_scale))
 
     @property
-    def posture(self) -> tuple[np.ndarray, float] | None:
+    def posture(self) -> tuple[np.ndarray, float, float] | None:
         return self._posture
 
     @property

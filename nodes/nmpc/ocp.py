@@ -12,8 +12,9 @@ x is the prediction state of eq. (11) (``mmpc.model.prediction``: p_world_ee, th
 f(R_world_ee), q, base yaw; 20 numbers), u the control (base twist, joint speeds; 10), s the
 slacks of stage k's soft rows. The parameter p = [r_0, ..., r_N, q_ref, w_q, obstacle slots], r_k =
 [p_ref,k (3), f(R_ref,k) (9)], holds one reference a stage (the preview of a trajectory, issue 17; a
-set point is the same pose at every stage), the posture term's target and weight (``posture_term``:
-w_q |q_k - q_ref|^2 added over the stages 1..N, zero unless the planner's posture recovery sets it)
+set point is the same pose at every stage), the posture term's target, weight and pose scale
+(``posture_term``: w_q |q_k - q_ref|^2 added over the stages 1..N and the pose terms of (13) scaled
+by s_pose; w_q = 0 and s_pose = 1 unless the planner's posture recovery sets them)
 and the obstacles, set before each solve; the measured state x_hat enters through the bounds of x_0.
 
 **Soft state rows** (``soft_constraints``, issue 18): each state row is scaled to O(1)
@@ -69,7 +70,7 @@ from mmpc.nmpc.config import NmpcConfig
 __all__ = ["NmpcOcp", "NP_REF", "NP_POSTURE", "ldl_pivots", "StageFunctions"]
 
 NP_REF = 12  # parameters of the reference of one stage: p_ref (3), f(R_ref) (9); N+1 of them
-NP_POSTURE = 8  # the posture term's: q_ref (7), w_q (1)
+NP_POSTURE = 9  # the posture term's: q_ref (7), w_q, the pose terms' scale s_pose
 _INF = np.inf
 
 
@@ -191,20 +192,20 @@ class NmpcOcp:
         return w
 
     def parameters(self, p_ref: np.ndarray, R_ref: np.ndarray, collision_params: np.ndarray | None = None,
-                   posture: tuple[np.ndarray, float] | None = None) -> np.ndarray:
+                   posture: tuple[np.ndarray, float, float] | None = None) -> np.ndarray:
         """p = [r_0, ..., r_N, q_ref, w_q, the collision rows' parameters], r_k = [p_ref,k, f(R_ref,k)]
         (eq. 4: the columns stacked). ``p_ref`` (3,) and ``R_ref`` (3, 3) are a set point (the same at
-        every stage), (N+1, 3) and (N+1, 3, 3) one pose a stage. ``posture``: (q_ref (7) rad, w_q), None:
-        the term off (w_q = 0). Collision parameters: ``CollisionRows.select``'s (the broad phase's
+        every stage), (N+1, 3) and (N+1, 3, 3) one pose a stage. ``posture``: (q_ref (7) rad, w_q, s_pose),
+        None: the term off (w_q = 0, s_pose = 1). Collision parameters: ``CollisionRows.select``'s (the broad phase's
         choice); if None, the first self rows, no obstacle."""
         n = self.N + 1
         P = np.broadcast_to(np.asarray(p_ref, float).reshape(-1, 3), (n, 3))
         R = np.broadcast_to(np.asarray(R_ref, float).reshape(-1, 3, 3), (n, 3, 3))
         ref = np.concatenate([P, R.transpose(0, 2, 1).reshape(n, 9)], axis=1).reshape(-1)  # row k: [p_k, f(R_k)]
         if self.posture:
-            q_ref, w_q = (np.zeros(7), 0.0) if posture is None else posture
-            ref = np.concatenate([ref, np.asarray(q_ref, float).reshape(7), [float(w_q)]])
-        elif posture is not None and float(posture[1]) != 0.0:
+            q_ref, w_q, s_pose = (np.zeros(7), 0.0, 1.0) if posture is None else posture
+            ref = np.concatenate([ref, np.asarray(q_ref, float).reshape(7), [float(w_q), float(s_pose)]])
+        elif posture is not None and (float(posture[1]) != 0.0 or float(posture[2]) != 1.0):
             raise ConfigError("NmpcOcp.parameters: a posture weight needs NmpcConfig 'posture_term': true")
         col = self.collision
         if col is None:
@@ -248,17 +249,19 @@ class NmpcOcp:
 
         J = 0
         rho = ca.DM(self.slack_penalties) if self.NS else None
+        # the posture term's parameters: target, weight and the pose terms' scale (1: the paper's cost)
+        q_ref, w_q, s_pose = (p[self.np_ref:self.np_ref + 7], p[self.np_ref + 7], p[self.np_ref + 8]) if self.posture \
+            else (None, None, 1.0)
         for k in range(N):                                                   # stages k .. k+N-1
             e_p, e_th = errors(w[self.x_slice(k)], k)
             u = w[self.u_slice(k)]
-            J += ca.dot(Qp * e_p, e_p) + ca.dot(Qth * e_th, e_th) + ca.dot(R * u, u)
+            J += s_pose * (ca.dot(Qp * e_p, e_p) + ca.dot(Qth * e_th, e_th)) + ca.dot(R * u, u)
             if self.NS:
                 s = w[self.s_slice(k)]
                 J += ca.dot(rho, s) + 0.5 * cfg.slack_hessian * ca.dot(s, s)   # exact penalty rho |s|_1, s >= 0
         e_p, e_th = errors(w[self.x_slice(N)], N)
-        J += ca.dot(Sp * e_p, e_p) + ca.dot(Sth * e_th, e_th)               # J_f, the terminal cost
+        J += s_pose * (ca.dot(Sp * e_p, e_p) + ca.dot(Sth * e_th, e_th))    # J_f, the terminal cost
         if self.posture:                # w_q |q_k - q_ref|^2 over stages 1..N (x_0 is measured): the posture term
-            q_ref, w_q = p[self.np_ref:self.np_ref + 7], p[self.np_ref + 7]
             for k in range(1, N + 1):
                 e_q = w[self.x_slice(k)][XI.q] - q_ref
                 J += w_q * ca.dot(e_q, e_q)
