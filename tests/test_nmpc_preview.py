@@ -46,7 +46,7 @@ def test_parameters_one_reference_a_stage(robot):
     np.testing.assert_array_equal(ocp.parameters(p, R), ocp.parameters(*stages(p, R, n)))  # a set point = every stage
     P = np.arange(3 * n, dtype=float).reshape(n, 3)
     Rs = np.array([rot_z(0.1 * k) for k in range(n)])
-    par = ocp.parameters(P, Rs).reshape(n, NP_REF)
+    par = ocp.parameters(P, Rs)[:ocp.np_ref].reshape(n, NP_REF)   # then the posture term's (NP_POSTURE)
     for k in range(n):                                          # r_k = [p_k, f(R_k)] (eq. 4)
         np.testing.assert_array_equal(par[k], np.r_[P[k], vec9(Rs[k])])
 

@@ -14,8 +14,10 @@ solves the OCP of eq. (15) with the NMPC (its fallback on failure or overrun use
 counts deadline misses and, for a controller that does not guarantee U itself (``Nmpc`` does:
 ``commands_in_U``), checks the command against U. :meth:`PlannerCore.assess` (after the put)
 computes the errors of Section 4 at the feedback, |p - p_r| and E^theta of eq. (16), the
-convergence event and the progress supervision (:mod:`mmpc.planner.progress`: ``stuck``, a cold
-re-seed, ``gave_up`` -> a zero command every period without a solve until a new goal). What
+convergence event and the progress supervision (:mod:`mmpc.planner.progress`: ``stuck``, the
+recovery: a contact-free IK posture (:mod:`mmpc.planner.posture`) driven to with the OCP's posture
+term, or a cold re-seed; ``gave_up`` -> a zero command every period without a solve until a new
+goal). What
 happened comes back in the step (``newly_converged``, ``progress_events``, ``guard``, ``held``)
 or as :class:`Skipped`; the counters are for diagnostics only.
 """
@@ -39,9 +41,13 @@ from mmpc.planner.feedback import LATENCY_WINDOW, LatencyCompensation, StateSnap
 from mmpc.planner.goal import (ConvergenceHold, Goal, ReferenceVerdict, box_violation, check_reference,
                                goal_from_params, stage_cost)
 from mmpc.planner.params import PlannerParams
+from mmpc.planner.posture import PostureFinder
 from mmpc.planner.progress import HELD_STATUS, HELD_TEXT, ProgressEvent, ProgressSample, ProgressSupervisor
 from mmpc.planner.schedule import EARLY_FRACTION_OF_TAU, NS_PER_S, Schedule, Skipped
 from mmpc.planner.tracking import Tracking
+
+#: ``status_text`` of a period held at rest while the posture recovery's IK runs (realtime)
+POSTURE_WAIT_TEXT = "not solved: computing a recovery posture (IK), holding the robot at rest (zero command)"
 
 __all__ = ["PlannerCore", "Goal", "StateSnapshot", "ReferenceVerdict", "Skipped", "PlannerStep", "Controller",
            "EARLY_FRACTION_OF_TAU", "LATENCY_WINDOW", "HELD_STATUS", "NmpcResult", "goal_from_params", "stage_cost"]
@@ -76,6 +82,8 @@ class PlannerStep:
     assessed: bool = False        # errors and convergence filled in (PlannerCore.assess)
     held: bool = False            # no solve: the planner gave up on the goal and sends zero (HELD_STATUS)
     progress_events: tuple[ProgressEvent, ...] = ()  # what the progress supervision said at this step
+    q_measured: np.ndarray | None = None          # (7,) rad, the feedback joints
+    base_pose_measured: np.ndarray | None = None  # (3,) x_m, y_m, yaw_rad, the feedback base pose
 
     @property
     def predicted_p_world_ee(self) -> np.ndarray:
@@ -113,12 +121,15 @@ class PlannerCore:
     repeat exactly; solves longer than the budget are still counted as deadline misses.
     ``refuse_future``: refuse snapshots stamped far ahead of now (realtime: the clocks disagree).
     ``latency_compensation``: realtime only (in lockstep the plant waits for the command).
+    ``background_recovery``: the posture recovery's IK in a worker thread, the robot held at rest
+    meanwhile (realtime); False: at once, in the period of the stuck event (lockstep: the plant
+    waits, simulated time stands still, and the same stream gives the same events).
     """
 
     def __init__(self, params: PlannerParams, *, controller: Controller | None = None,
                  first_goal: Goal | None = None, robot: RobotModel | None = None,
                  refuse_future: bool = True, wall_clock_budgets: bool = True,
-                 latency_compensation: bool = False) -> None:
+                 latency_compensation: bool = False, background_recovery: bool = False) -> None:
         self.params = params
         self.tau_ns = int(round(params.tau_s * NS_PER_S))
         self.max_age_ns = int(round(params.state_age_limit_s * NS_PER_S))
@@ -153,8 +164,16 @@ class PlannerCore:
         self.convergence = ConvergenceHold(c.position_threshold_m, c.orientation_threshold,
                                            int(round(c.hold_s * NS_PER_S)))
         self.progress = ProgressSupervisor(params.progress, c.position_threshold_m, c.orientation_threshold)
+        # the posture recovery: only for a controller with the OCP's posture term (Nmpc.set_posture)
+        self.posture: PostureFinder | None = None
+        if params.progress.recovery == "posture" and callable(getattr(controller, "set_posture", None)) \
+                and getattr(getattr(controller, "ocp", None), "posture", False):
+            self.posture = PostureFinder(params.variant, params.nmpc, params.progress, params.obstacle_set)
+        self.background_recovery = bool(background_recovery)
+        self._posture_job = None          # (future, goal version) of the IK search under way
+        self._posture_on = False          # the controller's posture term is set
         # counts for diagnostics (what happened comes back in the steps themselves)
-        self.steps = self.deadline_misses = self.held_steps = self.reseeds = 0
+        self.steps = self.deadline_misses = self.held_steps = self.reseeds = self.posture_recoveries = 0
         self.references_accepted = self.references_rejected = 0
         self.fallbacks: dict[str, int] = {"none": 0, "shifted": 0, "zero": 0}
         self.skipped: dict[str, int] = {"not_due": 0, "stale": 0, "future": 0, "bad_state": 0,
@@ -203,6 +222,8 @@ class PlannerCore:
         if set_obstacles is None:
             raise ConfigError(f"planner: its controller ({type(self.controller).__name__}) cannot avoid obstacles")
         set_obstacles(obstacles)
+        if self.posture is not None:
+            self.posture.set_obstacles(obstacles)
 
     # ------------------------------------------------------------------ the command's path
     def step(self, state: StateSnapshot, now_ns: int | None) -> PlannerStep | Skipped:
@@ -228,6 +249,8 @@ class PlannerCore:
         sched.advance(state.stamp_ns)
         if self.progress.holds(self.goal.version):  # gave up on this goal: at rest, a zero command each period, no solve
             return self._held_step(state.stamp_ns, measured)
+        if self._posture_job is not None and not self._posture_job[0].done():   # realtime: the IK runs, at rest
+            return self._held_step(state.stamp_ns, measured, POSTURE_WAIT_TEXT)
         start, ahead_s = self.feedback.compensated(measured, state.stamp_ns)
         # a trajectory's stage 0 at the instant the compensated state stands for (realtime: ahead by the latency)
         reference = self.tracking.reference(state.stamp_ns + int(round(ahead_s * NS_PER_S)), self.goal)
@@ -257,15 +280,58 @@ class PlannerCore:
             return dataclasses.replace(step, position_error_m=e_pos, orientation_error=e_rot, converged=self.converged,
                                        assessed=True)
         newly = self.convergence.update(step.state_stamp_ns, e_pos, e_rot)
-        events = tuple(self.progress.update(ProgressSample(
+        waiting = step.held and step.status_text == POSTURE_WAIT_TEXT   # at rest on purpose: not a failed solve
+        events = self.progress.update(ProgressSample(
             stamp_ns=step.state_stamp_ns, position_error_m=e_pos, orientation_error=e_rot,
-            solve_ok=step.fallback == "none" and not step.guard, status_text=step.status_text,
+            solve_ok=(step.fallback == "none" and not step.guard) or waiting, status_text=step.status_text,
             p_world_ee=p_meas, R_world_ee=step.R_world_ee_measured, goal_version=step.goal_version,
-            converged=self.converged)))
+            converged=self.converged, q=step.q_measured))
         if any(e.reseed for e in events):
-            self.reseed()
+            self._start_recovery(step)
+        events += self._poll_posture()
+        if self._posture_on and self.progress.phase != "posture":   # drive over, converged, gave up or a new goal
+            self.controller.set_posture(None)  # type: ignore[attr-defined]  # self.posture: it has one
+            self._posture_on = False
         return dataclasses.replace(step, position_error_m=e_pos, orientation_error=e_rot, converged=self.converged,
-                                   newly_converged=newly, assessed=True, progress_events=events)
+                                   newly_converged=newly, assessed=True, progress_events=tuple(events))
+
+    def _start_recovery(self, step: PlannerStep) -> None:
+        """The stuck event's recovery: the posture search (at once or in the worker thread), else a cold re-seed."""
+        if self.posture is None or step.q_measured is None or step.base_pose_measured is None:
+            self.reseed()
+            return
+        job = self.posture.start(self.goal.p_world_ee, self.goal.R_world_ee, step.base_pose_measured, step.q_measured,
+                                 self.background_recovery)
+        self._posture_job = (job, self.goal.version)
+
+    def _poll_posture(self) -> list[ProgressEvent]:
+        """The posture search's result, once it is there: the drive starts (``recovery_posture``), or,
+        with no posture found, the cold re-seed."""
+        if self._posture_job is None or not self._posture_job[0].done():
+            return []
+        job, version = self._posture_job
+        self._posture_job = None
+        if version != self.goal.version or self.progress.phase != "recovering":
+            return []                      # a new goal (or convergence) came meanwhile
+        try:
+            choice = job.result()
+        except Exception as exc:  # noqa: BLE001 - said in the event; the recovery falls back to the re-seed
+            self.reseed()
+            return [self.progress.no_posture(f"the IK failed: {type(exc).__name__}: {exc}")]
+        if choice.q_rad is None:
+            self.reseed()
+            return [self.progress.no_posture(choice.describe())]
+        p = self.params.progress
+        self.controller.set_posture(choice.q_rad, p.posture_weight, p.posture_pose_scale)  # type: ignore[attr-defined]
+        self._posture_on = True
+        self.posture_recoveries += 1
+        return [self.progress.start_posture(choice.q_rad, f"{choice.describe()}; w_q={p.posture_weight:g}, "
+                                                          f"pose terms x{p.posture_pose_scale:g}")]
+
+    def close(self) -> None:
+        """Ends the posture search's worker thread, if any."""
+        if self.posture is not None:
+            self.posture.close()
 
     def reseed(self) -> None:
         """The progress recovery: the NMPC forgets its warm start, its next solve starts from a new
@@ -279,7 +345,7 @@ class PlannerCore:
         """Cumulative counts for diagnostics."""
         out = {"steps": self.steps, "deadline_misses": self.deadline_misses,
                "references_accepted": self.references_accepted, "references_rejected": self.references_rejected,
-               "held_at_rest": self.held_steps, "reseeds": self.reseeds}
+               "held_at_rest": self.held_steps, "reseeds": self.reseeds, "posture_recoveries": self.posture_recoveries}
         out.update({f"fallback.{k}": v for k, v in self.fallbacks.items()})
         out.update({f"skipped.{k}": v for k, v in self.skipped.items()})
         return out
@@ -289,22 +355,24 @@ class PlannerCore:
         self.skipped[s.kind] += 1
         return s
 
-    def _held_step(self, stamp_ns: int, m: MeasuredState) -> PlannerStep:
-        """The zero command for a snapshot, without a solve (the planner gave up on the goal)."""
+    def _held_step(self, stamp_ns: int, m: MeasuredState, text: str = HELD_TEXT) -> PlannerStep:
+        """The zero command for a snapshot, without a solve (the planner gave up on the goal, or
+        waits for the posture search)."""
         self.held_steps += 1
         n = int(self.params.nmpc.horizon)
         result = NmpcResult(  # the errors are the step's, computed once, by assess
-            u=np.zeros(3), qdot=np.zeros(7), fallback="zero", status=HELD_STATUS, status_text=HELD_TEXT,
+            u=np.zeros(3), qdot=np.zeros(7), fallback="zero", status=HELD_STATUS, status_text=text,
             iterations=0, solve_time_s=0.0, solve_cpu_time_s=0.0, cost=math.nan, backend=self.params.nmpc.backend,
             predicted_p_world_ee=np.tile(m.p_world_ee, (n + 1, 1)),
             predicted_theta=np.tile(vec9(m.R_world_ee), (n + 1, 1)), planned_controls=np.zeros((n, 10)))
         return PlannerStep(
             state_stamp_ns=stamp_ns, u=np.zeros(3), qdot=np.zeros(7), fallback="zero",
-            backend=result.backend, status=HELD_STATUS, status_text=HELD_TEXT, iterations=0, solve_time_s=0.0,
+            backend=result.backend, status=HELD_STATUS, status_text=text, iterations=0, solve_time_s=0.0,
             cost=math.nan, position_error_m=math.nan, orientation_error=math.nan, deadline_miss=False,
             deadline_misses=self.deadline_misses, converged=self.converged, newly_converged=False,
             goal_version=self.goal.version, R_world_ee_measured=m.R_world_ee, result=result,
-            p_world_ee_measured=m.p_world_ee, held=True)
+            p_world_ee_measured=m.p_world_ee, held=True, q_measured=np.asarray(m.q, float),
+            base_pose_measured=np.asarray(m.base_pose, float))
 
     def _step_from(self, stamp_ns: int, m: MeasuredState, r: NmpcResult, ahead_s: float) -> PlannerStep:
         self.steps += 1
@@ -327,7 +395,7 @@ class PlannerCore:
             deadline_miss=miss, deadline_misses=self.deadline_misses, converged=self.converged,
             newly_converged=False, goal_version=self.goal.version,
             R_world_ee_measured=m.R_world_ee, result=r, guard=guard, p_world_ee_measured=m.p_world_ee,
-            latency_compensation_s=ahead_s)
+            latency_compensation_s=ahead_s, q_measured=np.asarray(m.q, float), base_pose_measured=np.asarray(m.base_pose, float))
 
     def _outside_U(self, u: np.ndarray, qdot: np.ndarray) -> str:
         """Why (u, qdot) is not in U (:func:`mmpc.model.metrics.u_violation` above 1e-9, relative), or ''."""

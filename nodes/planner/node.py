@@ -11,8 +11,9 @@ Declared in one place (``setup``):
   ``events``: ``converged <detail>`` once per goal (the launcher's stop condition),
   ``goal <pose> goal=<version>`` at start (version 0, the launch file's goal) and when a
   reference is accepted, ``goal_rejected <reason>`` when one is refused; ``stuck``,
-  ``recovered``, ``gave_up`` from the progress supervision (:mod:`mmpc.planner.progress`;
-  ``gave_up`` once a goal, then a zero command every period); ``diagnostics`` statuses
+  ``recovery_posture``, ``posture_done``, ``recovered``, ``gave_up`` from the progress
+  supervision (:mod:`mmpc.planner.progress`; ``gave_up`` once a goal, then a zero command every
+  period); ``diagnostics`` statuses
   ``<instance>: goal``, ``: state``, ``: solver``, ``: progress`` (WARN while stuck and
   recovering, ERROR once it gave up);
 - a timer every tau on the node's clock that reports when no command went out for longer than
@@ -80,6 +81,9 @@ class PlannerNode(Node):
     _snapshot: StateSnapshot | None  # the newest state received (on_state), for the obstacles' clearance check
 
     # ------------------------------------------------------------------ declarations
+    def on_stop(self) -> None:
+        self.core.close()          # the posture search's worker thread (realtime), if it ran
+
     def setup(self) -> None:
         p: PlannerParams = self.params
         self._shown: dict[str, tuple[int, str]] = {}  # status -> (level, message) last reported
@@ -87,7 +91,8 @@ class PlannerNode(Node):
         self.core = PlannerCore(p, first_goal=goal_from_params(p, self.ctx.scenario),
                                 refuse_future=self.ctx.timing == "realtime",
                                 wall_clock_budgets=self.ctx.timing == "realtime",
-                                latency_compensation=p.latency_compensation and self.ctx.timing == "realtime")
+                                latency_compensation=p.latency_compensation and self.ctx.timing == "realtime",
+                                background_recovery=self.ctx.timing == "realtime")
         self.log(f"{self.name}: solver ({p.nmpc.backend}, N={p.nmpc.horizon}, tau={p.tau_s} s) built in "
                  f"{self.core.build_time_s:.2f} s (setup {time.perf_counter() - t0:.2f} s); {self.ctx.timing}; "
                  f"goal {self.core.goal.describe()}")
@@ -244,9 +249,11 @@ class PlannerNode(Node):
         self._progress_figures.update(sup.summary())
         if sup.phase == "gave_up":
             level, msg = diag.ERROR, f"gave up on goal {self.core.goal.version}: {sup.reason}; holding the robot at rest"
+        elif sup.phase == "posture":
+            level, msg = diag.WARN, (f"stuck: {sup.reason}; recovering: driving to a contact-free IK posture, "
+                                     f"{sup.posture_distance_rad(sup.last.q if sup.last else None):.2f} rad to go")
         elif sup.phase == "recovering":
-            level, msg = diag.WARN, (f"stuck: {sup.reason}; recovering (NMPC re-seeded cold), "
-                                     f"{sup.recovery_left_s():.1f} s left")
+            level, msg = diag.WARN, f"stuck: {sup.reason}; recovering, {sup.recovery_left_s():.1f} s left"
         elif sup.phase == "converged":
             level, msg = diag.OK, f"converged on goal {self.core.goal.version}"
         elif sup.phase == "off":

@@ -12,16 +12,33 @@ succeeded and why not, the measured end-effector pose) and gets back what happen
   below its best when the window started (relative, so slow exponential approaches count:
   5 % in 15 s allows a time constant of up to about 5 minutes), or, for the position, at
   least ``min_improvement_m`` below (a slow approach from far away), or both errors are
-  within their thresholds (the convergence hold is running). The event asks for a recovery: the
-  NMPC is re-seeded cold (``Nmpc.reset()``: the next solve starts from a new first guess:
-  the measured state repeated, with the half-turn seed where it applies, instead of the
-  warm start that led here), and ``recovery_s`` of simulated time is given to it;
+  within their thresholds (the convergence hold is running), or both within the paper's
+  thresholds (``mmpc.model.metrics``: 1 mm, E^theta 1e-5; module note below). The event asks
+  for a recovery (``recovery``):
+  ``posture`` (the default): the planner computes a contact-free IK posture q_ik for the goal
+  (:mod:`mmpc.planner.posture`) and, if one is found, :meth:`ProgressSupervisor.start_posture`
+  (event ``recovery_posture``) drives the arm toward it with the OCP's posture term on
+  (``posture_weight``, the pose terms scaled by ``posture_pose_scale``) until every joint is
+  within ``posture_near_rad`` of it or ``posture_drive_s`` has passed (event ``posture_done``:
+  the term off, the pose goal alone); then ``recovery_s`` is given to the pose goal. If no
+  posture is found (:meth:`ProgressSupervisor.no_posture`), or with ``reseed``: the NMPC is
+  re-seeded cold (``Nmpc.reset()``: the next solve starts from a new first guess, the measured
+  state repeated, with the half-turn seed where it applies, instead of the warm start that led
+  here), and ``recovery_s`` of simulated time is given to it;
 - ``recovered``: during the recovery an error made progress against the bests at the stuck
   event: back to normal supervision (``max_recoveries`` a goal);
 - ``gave_up``: the recovery made no progress within ``recovery_s`` (or none is left): once a
   goal, with the closest errors reached and why; from then on :meth:`ProgressSupervisor.holds`
   is True for that goal and the planner holds the robot at rest (zero commands each period)
   until a new goal.
+
+The thresholds, decided once: the planner's convergence thresholds (``convergence.*``, half the
+paper's on its feedback: the estimator's pose, so that the plant's true error is within the
+paper's) decide ``converged``; the paper's own (``mmpc.model.metrics``) bound ``stuck``: a robot
+at rest within 1 mm and E^theta 1e-5 of its goal on its feedback is where the paper asks it to
+be, not stuck (goal 16 of random_1.yaml came to rest 0.6 mm from its goal, below the paper's
+1 mm at the plant too, and was reported ``gave_up``). It keeps being controlled, and converges
+or ends at the time limit within the paper's thresholds.
 
 A new goal (``goal_version``) starts the supervision afresh; once the planner reports
 convergence for a goal nothing more is said about it. Times are the samples' stamps
@@ -38,6 +55,7 @@ from typing import Literal
 import numpy as np
 
 from mmpc.errors import ConfigError
+from mmpc.model.metrics import ORIENTATION_THRESHOLD, POSITION_THRESHOLD_M
 from mmpc.model.pose import rotation_angle
 
 __all__ = ["HELD_STATUS", "HELD_TEXT", "ProgressParams", "ProgressSample", "ProgressEvent", "ProgressSupervisor", "Phase"]
@@ -47,7 +65,8 @@ NS_PER_S = 1_000_000_000
 #: planner gave up on the goal and holds the robot at rest (negative: no backend's status).
 HELD_STATUS = -1
 HELD_TEXT = "not solved: gave up on this goal, holding the robot at rest (zero command)"
-Phase = Literal["progressing", "recovering", "gave_up", "converged", "off"]
+Phase = Literal["progressing", "posture", "recovering", "gave_up", "converged", "off"]
+Recovery = Literal["posture", "reseed"]
 
 
 @dataclass(frozen=True)
@@ -63,12 +82,20 @@ class ProgressParams:
     rest_window_s: float = 3.0          # at rest: the end effector moved less than these over this window
     rest_position_m: float = 0.005      # (the base dithers a few mm/s under noisy localisation)
     rest_rotation_rad: float = 0.01
-    recovery_s: float = 15.0            # time a recovery (NMPC re-seeded cold) has to make progress
+    recovery_s: float = 15.0            # time a recovery has to make progress (after the posture drive, if any)
     max_recoveries: int = 1             # recoveries a goal; when none is left, stuck -> gave_up at once
+    recovery: Recovery = "posture"      # "posture": drive to a contact-free IK posture; "reseed": NMPC re-seeded cold
+    posture_seeds: int = 5              # IK starts of the fixed seeded set, after the measured configuration
+    posture_rng_seed: int = 0
+    posture_max_iter: int = 150         # IPOPT iterations an IK start
+    posture_weight: float = 5.0         # w_q of the OCP's posture term during the drive (1 / rad^2)
+    posture_pose_scale: float = 1.0     # the pose terms of (13) scaled by this during the drive (1: kept)
+    posture_near_rad: float = 0.05      # the drive ends when every joint is this close to q_ik ...
+    posture_drive_s: float = 30.0       # ... or after this long
 
     def __post_init__(self) -> None:
         for name in ("stuck_after_s", "stuck_moving_after_s", "min_improvement_m", "rest_window_s", "rest_position_m",
-                     "rest_rotation_rad", "recovery_s"):
+                     "rest_rotation_rad", "recovery_s", "posture_weight", "posture_near_rad", "posture_drive_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"planner param 'progress.{name}': expected a number > 0, got {v!r}")
@@ -79,9 +106,17 @@ class ProgressParams:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 < v <= 1.0):
                 raise ConfigError(f"planner param 'progress.{name}': expected a fraction in (0, 1], got {v!r}")
-        if not (isinstance(self.max_recoveries, int) and self.max_recoveries >= 0):
-            raise ConfigError(f"planner param 'progress.max_recoveries': expected an integer >= 0, "
-                              f"got {self.max_recoveries!r}")
+        for name in ("max_recoveries", "posture_seeds", "posture_rng_seed", "posture_max_iter"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= (1 if name == "posture_max_iter" else 0)):
+                raise ConfigError(f"planner param 'progress.{name}': expected an integer >= "
+                                  f"{1 if name == 'posture_max_iter' else 0}, got {v!r}")
+        if self.recovery not in ("posture", "reseed"):
+            raise ConfigError(f"planner param 'progress.recovery': expected 'posture' or 'reseed', got {self.recovery!r}")
+        if not (isinstance(self.posture_pose_scale, (int, float)) and math.isfinite(self.posture_pose_scale)
+                and self.posture_pose_scale >= 0):
+            raise ConfigError(f"planner param 'progress.posture_pose_scale': expected a number >= 0, "
+                              f"got {self.posture_pose_scale!r}")
 
 
 @dataclass(frozen=True)
@@ -97,13 +132,15 @@ class ProgressSample:
     R_world_ee: np.ndarray        # (3, 3), measured
     goal_version: int
     converged: bool               # the planner's convergence (thresholds held for hold_s)
+    q: np.ndarray | None = None   # (7,) rad, measured (the posture drive's distance to q_ik)
 
 
 @dataclass(frozen=True)
 class ProgressEvent:
-    """What happened; ``reseed``: the planner must re-seed the NMPC now (the recovery)."""
+    """What happened; ``reseed``: the planner must start the recovery now (``recovery``: the posture
+    search, or a cold re-seed); ``posture_off``: the posture drive is over, the OCP's term off."""
 
-    kind: Literal["stuck", "recovered", "gave_up"]
+    kind: Literal["stuck", "recovery_posture", "posture_done", "recovered", "gave_up"]
     stamp_ns: int
     reason: str                   # one line: why stuck / how it recovered / why it gave up
     position_error_m: float       # now
@@ -112,6 +149,7 @@ class ProgressEvent:
     closest_orientation_error: float
     goal_version: int
     reseed: bool = False
+    posture_off: bool = False
 
     def detail(self, t0_ns: int = 0) -> str:
         """The ``events`` text after the word: ``t=.. <errors> goal=.. reason=<free text>`` (t from ``t0_ns``)."""
@@ -152,6 +190,11 @@ class ProgressSupervisor:
         self.last: ProgressSample | None = None
         self._window: _Window | None = None
         self._recovery_start_ns: int | None = None
+        self._recovery_kind = "NMPC re-seeded cold"
+        self.posture_q: np.ndarray | None = None      # the posture drive's target (phase "posture")
+        self._posture_start_ns: int | None = None
+        self._posture_ns = round(params.posture_drive_s * NS_PER_S)
+        self._stuck_bests = (math.inf, math.inf)
         self._poses: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque()
 
     # ------------------------------------------------------------------ queries
@@ -185,6 +228,8 @@ class ProgressSupervisor:
             out["failed_solves_in_window"] = f"{sum(w.failures.values())} of {w.solves}"
         if self.phase == "recovering":
             out["recovery_left_s"] = f"{self.recovery_left_s():.2f}"
+        if self.phase == "posture" and self.last is not None:
+            out["posture_distance_rad"] = f"{self.posture_distance_rad(self.last.q):.3f}"
         return out
 
     # ------------------------------------------------------------------ the step
@@ -205,6 +250,8 @@ class ProgressSupervisor:
             return []
         self.best_p_m, self.best_E = min(self.best_p_m, e_p), min(self.best_E, e_E)
         self._remember_pose(s)
+        if self.phase == "posture":
+            return self._drive(s)
         if self._window is None:
             self._window = _Window(s.stamp_ns, e_p, e_E)
         w = self._window
@@ -214,8 +261,8 @@ class ProgressSupervisor:
         if self._progress(w, e_p, e_E):
             events = []
             if self.phase == "recovering":
-                events.append(self._event("recovered", s, f"progress again after the NMPC's cold re-seed "
-                                                          f"({self.since_progress_s():.1f} s into the recovery)"))
+                events.append(self._event("recovered", s, f"progress again after the recovery ({self._recovery_kind}; "
+                                                          f"{self.since_progress_s():.1f} s into its last part)"))
                 self.phase = "progressing"
                 self._recovery_start_ns = None
             self._window = _Window(s.stamp_ns, self.best_p_m, self.best_E)
@@ -223,7 +270,7 @@ class ProgressSupervisor:
         if self.phase == "recovering":
             assert self._recovery_start_ns is not None  # set when the recovery began
             if s.stamp_ns - self._recovery_start_ns >= self._recovery_ns:
-                return [self._give_up(s, f"{self.reason}; the recovery (NMPC re-seeded cold) made no progress "
+                return [self._give_up(s, f"{self.reason}; the recovery ({self._recovery_kind}) made no progress "
                                          f"in {self.params.recovery_s:g} s")]
             return []
         reason = self._stuck_reason(w, s)
@@ -236,9 +283,56 @@ class ProgressSupervisor:
             return [stuck, self._give_up(s, f"{reason}; no recovery left ({tried})")]
         self.recoveries += 1
         self.phase = "recovering"
+        self._recovery_kind = "NMPC re-seeded cold"
         self._recovery_start_ns = s.stamp_ns
+        self._stuck_bests = (self.best_p_m, self.best_E)
         self._window = _Window(s.stamp_ns, self.best_p_m, self.best_E)
         return [self._event("stuck", s, reason, reseed=True)]
+
+    # ------------------------------------------------------------------ the posture recovery
+    def start_posture(self, q_ik: np.ndarray, found: str) -> ProgressEvent:
+        """The planner found the posture ``q_ik`` (``found``: how) and drives toward it from now on
+        (the last sample's stamp): event ``recovery_posture``."""
+        assert self.last is not None and self.phase == "recovering"  # called on the stuck event's recovery
+        self.phase = "posture"
+        self.posture_q = np.asarray(q_ik, float).copy()
+        self._posture_start_ns = self.last.stamp_ns
+        self._recovery_kind = "a posture drive to a contact-free IK posture, then the pose goal"
+        return self._event("recovery_posture", self.last, f"driving to a contact-free IK posture: {found}; "
+                                                          f"after {self.reason}")
+
+    def no_posture(self, why: str) -> ProgressEvent:
+        """No posture was found (``why``): the recovery is the NMPC's cold re-seed, from now on."""
+        assert self.last is not None
+        self._recovery_start_ns = self.last.stamp_ns
+        self._window = _Window(self.last.stamp_ns, *self._stuck_bests)
+        return self._event("recovery_posture", self.last, f"no contact-free IK posture: {why}; NMPC re-seeded cold "
+                                                          f"instead", reseed=True)
+
+    def posture_distance_rad(self, q) -> float:
+        """max_i |q_i - q_ik,i| during the drive (inf without a target or a q)."""
+        if self.posture_q is None or q is None:
+            return math.inf
+        return float(np.max(np.abs(np.asarray(q, float) - self.posture_q)))
+
+    def _drive(self, s: ProgressSample) -> list[ProgressEvent]:
+        """The posture drive: over when every joint is within posture_near_rad of q_ik or after
+        posture_drive_s; then the pose goal alone has recovery_s to make progress."""
+        assert self._posture_start_ns is not None
+        d = self.posture_distance_rad(s.q)
+        waited_ns = s.stamp_ns - self._posture_start_ns
+        if d < self.params.posture_near_rad:
+            how = f"reached q_ik (every joint within {self.params.posture_near_rad:g} rad) in {waited_ns * 1e-9:.1f} s"
+        elif waited_ns >= self._posture_ns:
+            how = f"not reached in {self.params.posture_drive_s:g} s (a joint still {d:.3f} rad from q_ik)"
+        else:
+            return []
+        self.phase = "recovering"
+        self.posture_q = None
+        self._posture_start_ns = None
+        self._recovery_start_ns = s.stamp_ns
+        self._window = _Window(s.stamp_ns, *self._stuck_bests)
+        return [self._event("posture_done", s, f"{how}; the pose goal alone from now on", posture_off=True)]
 
     # ------------------------------------------------------------------ rules
     def _start_goal(self, s: ProgressSample) -> None:
@@ -249,11 +343,16 @@ class ProgressSupervisor:
         self.best_p_m = self.best_E = math.inf
         self._window = None
         self._recovery_start_ns = None
+        self.posture_q = None
+        self._posture_start_ns = None
         self._poses.clear()
 
     def _progress(self, w: _Window, e_p: float, e_E: float) -> bool:
-        """Both errors within their thresholds, or one not yet within its threshold got better by the margin."""
+        """Both errors within their thresholds (or the paper's: module doc), or one not yet within its
+        threshold got better by the margin."""
         if e_p < self.position_threshold_m and e_E < self.orientation_threshold:
+            return True
+        if e_p < POSITION_THRESHOLD_M and e_E < ORIENTATION_THRESHOLD:   # within the paper's: never stuck
             return True
         keep = 1.0 - self.params.min_improvement_rel
         position = w.best_p_m >= self.position_threshold_m and (
@@ -291,12 +390,14 @@ class ProgressSupervisor:
                    and rotation_angle(R, R_last) < self.params.rest_rotation_rad for _, p, R in self._poses)
 
     # ------------------------------------------------------------------ events
-    def _event(self, kind, s: ProgressSample, reason: str, reseed: bool = False) -> ProgressEvent:
+    def _event(self, kind, s: ProgressSample, reason: str, reseed: bool = False,
+               posture_off: bool = False) -> ProgressEvent:
         return ProgressEvent(kind, s.stamp_ns, reason, float(s.position_error_m), float(s.orientation_error),
-                             self.best_p_m, self.best_E, s.goal_version, reseed)
+                             self.best_p_m, self.best_E, s.goal_version, reseed, posture_off)
 
     def _give_up(self, s: ProgressSample, reason: str) -> ProgressEvent:
         self.phase = "gave_up"
         self.reason = reason
         self._recovery_start_ns = None
+        self.posture_q = None
         return self._event("gave_up", s, reason)
