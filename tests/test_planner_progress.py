@@ -165,6 +165,81 @@ def test_bad_params_are_refused(key, value):
         replace(PARAMS, **{key: value})
 
 
+def test_at_rest_within_the_papers_thresholds_is_never_stuck():
+    """0.6 mm from the goal on the planner's feedback: outside its own 0.5 mm, inside the paper's 1 mm
+    (goal 16 of random_1.yaml was reported gave_up so): not stuck, however long."""
+    sup = supervisor()
+    assert feed(sup, [(k, sample(k, 0.6e-3, 1e-6)) for k in range(periods(60))]) == []
+    assert sup.phase == "progressing"
+    # 1.1 mm is outside the paper's: stuck, as before
+    sup = supervisor()
+    assert [e.kind for _, e in feed(sup, [(k, sample(k, 1.1e-3, 1e-6)) for k in range(periods(20))])] == ["stuck"]
+
+
+def _drive(q_ik: np.ndarray, q_of_k, k0: int, n: int, e_p_of_k=lambda k: 0.05):
+    """Samples k0..k0+n-1 of a posture drive: the joints ``q_of_k(k)``, moving (p changes)."""
+    return [(k, replace(sample(k, e_p_of_k(k), p=[1e-3 * k, 0, 0]), q=q_of_k(k))) for k in range(k0, k0 + n)]
+
+
+def test_the_posture_drive_ends_near_q_ik_then_the_pose_goal_recovers():
+    sup = supervisor()
+    stall = [(k, sample(k, 0.05)) for k in range(periods(16))]
+    assert [e.kind for _, e in feed(sup, stall)] == ["stuck"]
+    q_ik = np.full(7, 1.0)
+    ev = sup.start_posture(q_ik, "found it")
+    assert ev.kind == "recovery_posture" and "found it" in ev.reason and sup.phase == "posture"
+    k0 = stall[-1][0] + 1
+    # 20 periods from 0.5 rad away to q_ik; the error grows meanwhile (not stuck, not gave_up)
+    drive = _drive(q_ik, lambda k: q_ik - max(0.0, 0.5 - 0.025 * (k - k0)), k0, 21, lambda k: 0.05 + 0.001 * (k - k0))
+    events = feed(sup, drive)
+    assert [e.kind for _, e in events] == ["posture_done"]
+    k_done, done = events[0]
+    assert done.posture_off and "reached q_ik" in done.reason and sup.phase == "recovering"
+    assert sup.posture_q is None
+    # then the pose goal alone closes in: recovered (against the bests at the stuck event)
+    k1 = k_done + 1
+    events = feed(sup, [(k, sample(k, 0.07 - 0.005 * (k - k1), p=[1e-3 * k, 0, 0])) for k in range(k1, k1 + 10)])
+    assert [e.kind for _, e in events] == ["recovered"] and "posture drive" in events[0][1].reason
+
+
+def test_a_posture_drive_that_does_not_arrive_ends_on_time_and_then_gives_up_without_progress():
+    sup = supervisor(posture_drive_s=6.0)
+    stall = [(k, sample(k, 0.05)) for k in range(periods(16))]
+    feed(sup, stall)
+    q_ik = np.zeros(7)
+    sup.start_posture(q_ik, "found it")
+    k0 = stall[-1][0] + 1
+    events = feed(sup, _drive(q_ik, lambda k: np.full(7, 0.3), k0, periods(6) + 1))
+    assert [e.kind for _, e in events] == ["posture_done"]
+    k_done, done = events[0]
+    # the drive started at the stuck period's stamp (k0 - 1)
+    assert (k_done - (k0 - 1)) == periods(6) and "not reached" in done.reason and "0.300 rad" in done.reason
+    rest = [(k, sample(k, 0.05)) for k in range(k_done + 1, k_done + 1 + periods(16))]
+    events = feed(sup, rest)
+    assert [e.kind for _, e in events] == ["gave_up"] and "posture drive" in events[0][1].reason
+    assert (events[0][0] - k_done) == periods(15)
+
+
+def test_no_posture_found_falls_back_to_the_cold_reseed():
+    sup = supervisor()
+    stall = [(k, sample(k, 0.05)) for k in range(periods(16))]
+    feed(sup, stall)
+    ev = sup.no_posture("0 of 6 IK starts reach the goal")
+    assert ev.kind == "recovery_posture" and ev.reseed and "re-seeded cold" in ev.reason
+    assert sup.phase == "recovering"
+    k0 = stall[-1][0] + 1
+    events = feed(sup, [(k, sample(k, 0.05)) for k in range(k0, k0 + periods(16))])
+    assert [e.kind for _, e in events] == ["gave_up"] and "re-seeded cold" in events[0][1].reason
+
+
+@pytest.mark.parametrize("key, value", [("recovery", "pray"), ("posture_seeds", -1), ("posture_weight", 0.0),
+                                        ("posture_pose_scale", -0.1), ("posture_near_rad", 0.0),
+                                        ("posture_drive_s", 0.0), ("posture_max_iter", 0)])
+def test_bad_posture_params_are_refused(key, value):
+    with pytest.raises(ConfigError, match=f"progress.{key}"):
+        replace(PARAMS, **{key: value})
+
+
 # --------------------------------------------------------------------------- in PlannerCore
 class FailingNmpc:
     """Every solve fails (the zero fallback); counts solves and resets."""

@@ -126,6 +126,7 @@ class ContactFreeIk:
         self.lbg = np.array(lbg)
         self.fk_fn = ca.Function("fk_world", [w], [p_we, R_we])
         self._rows_fn = ca.Function("ik_rows", [w], [ca.vertcat(*g)])
+        self._rows_maps: dict[int, ca.Function] = {}
 
     def contact_rows(self, q, p_wb, R_wb, margin_m: float) -> list:
         """Signed distance minus radius minus margin, one row a (sphere, body) pair that can meet."""
@@ -199,6 +200,17 @@ class ContactFreeIk:
                           float(np.linalg.norm(p - np.asarray(p_goal, float))),
                           float(3.0 - np.trace(R @ np.asarray(R_goal, float).T)),
                           float(np.min(rows)) if rows.size else 0.0, status, seed)
+
+    def rows(self, W: np.ndarray) -> np.ndarray:
+        """The constraint rows minus their bounds at each column of ``W`` (10 x n: x, y, yaw, q), (m, n)."""
+        W = np.asarray(W, float).reshape(10, -1)
+        return np.asarray(self._rows_map(W.shape[1])(W), float) - self.lbg[:, None]
+
+    def _rows_map(self, n: int):
+        fn = self._rows_maps.get(n)
+        if fn is None:
+            fn = self._rows_maps[n] = self._rows_fn.map(n)
+        return fn
 
     def seed(self, p_goal, rng: np.random.Generator) -> np.ndarray:
         """A random start: q uniform within the limits, yaw uniform, the base placed so that the

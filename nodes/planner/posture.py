@@ -10,10 +10,17 @@ constraints: its joint limits (backed off by ``joint_limit_margin_rad``), its si
 the body and the floor (``collision_margin_m`` off obstacles when there are any) or, with
 ``collision_avoidance: false``, no contact rows, as the OCP. The starts: the measured
 configuration, then ``posture_seeds`` starts of a fixed seeded set (the same every time: the
-planner only knows the goal pose, and the same stream gives the same choice). Of the poses that
+planner only knows the goal pose, and the same stream gives the same choice), no new start after
+``posture_budget_s`` of wall time (under the plant's 5 s lockstep wait for a command; on a machine
+that slow the choice may depend on its load, and the event says how many starts ran). Of the poses that
 reach the goal (the NLP's own check: 1e-4 m, E^theta 1e-8, every row kept) it takes the one
-closest to the measured q (Euclidean, rad): the smallest reconfiguration. Bounded: at most
-``1 + posture_seeds`` IPOPT solves of at most ``posture_max_iter`` iterations (0.05 to 0.4 s
+closest to the measured q (Euclidean, rad: the smallest reconfiguration) among those whose
+straight joint path from the measured configuration keeps the IK's rows (det(J J^T) and the body
+rows, every ``PATH_STEP_RAD``): the drive follows about that path, and a posture behind the
+singular set (the elbow stretched, q4 near 0.23 rad, say) cannot be driven to without crossing it
+(measured on goal 26 of random_1.yaml: the closest posture, elbow the other way, was never reached).
+With none such, the posture of the least violating path. Bounded: at most
+``1 + posture_seeds`` IPOPT solves of at most ``posture_max_iter`` iterations (0.05 to 0.5 s
 each here, the NLP built once, 0.4 s).
 
 ``start`` runs it at once (lockstep: the plant waits for the next command, simulated time
@@ -29,13 +36,19 @@ from typing import Sequence
 
 import numpy as np
 
-from mmpc.model.ik import ContactFreeIk
+from mmpc.model.ik import ContactFreeIk, IkSolution
 from mmpc.model.obstacles import Obstacle
 from mmpc.model.robot import cached_robot
 from mmpc.nmpc.config import NmpcConfig
 from mmpc.planner.progress import ProgressParams
 
-__all__ = ["PostureChoice", "PostureFinder"]
+__all__ = ["PostureChoice", "PostureFinder", "PATH_STEP_RAD", "PATH_TOL"]
+
+#: the straight joint path to a posture is checked at points this far apart in every joint (the
+#: singular set's dip along the elbow is about 0.06 rad wide at the OCP's threshold: measured) ...
+PATH_STEP_RAD = 0.01
+#: ... and kept when no row is below its bound by more than this (det / threshold - 1, or m)
+PATH_TOL = 2e-3
 
 
 @dataclass(frozen=True)
@@ -49,15 +62,19 @@ class PostureChoice:
     tried: int                    # starts solved
     seed: int                     # the start it came from (0: the measured configuration)
     solve_time_s: float           # wall time of the whole search
+    path_margin: float            # the worst IK row along the straight joint path to it (>= -PATH_TOL: kept)
+    kept_paths: int               # postures found whose straight path keeps the rows
 
     def describe(self) -> str:
         """One line for the ``recovery_posture`` event."""
-        head = f"{self.hits} of {self.tried} IK starts reach the goal ({self.solve_time_s:.2f} s)"
+        head = (f"{self.hits} of {self.tried} IK starts reach the goal, {self.kept_paths} of them by a straight "
+                f"joint path that keeps the OCP's rows ({self.solve_time_s:.2f} s)")
         if self.q_rad is None:
             return head
         q = ", ".join(f"{v:.3f}" for v in self.q_rad)
         where = "the measured configuration" if self.seed == 0 else f"seeded start {self.seed}"
-        return f"{head}; the closest, from {where}, {self.distance_rad:.2f} rad away: q_ik=[{q}]"
+        which = "the closest of those" if self.kept_paths else f"the least violating path (worst row {self.path_margin:.3g})"
+        return f"{head}; {which}, from {where}, {self.distance_rad:.2f} rad away: q_ik=[{q}]"
 
 
 class PostureFinder:
@@ -95,23 +112,38 @@ class PostureFinder:
         q = np.asarray(q, float)
         rng = np.random.default_rng(self.params.posture_rng_seed)
         starts = [np.r_[np.asarray(base_pose, float), q]] + [ik.seed(p_goal, rng) for _ in range(self.params.posture_seeds)]
-        best, hits = None, 0
+        w_now = starts[0]
+        found: list[tuple[bool, float, float, IkSolution]] = []   # (path kept, path margin, distance, solution)
+        tried = 0
         for i, w0 in enumerate(starts):
+            if i > 0 and time.perf_counter() - t0 > self.params.posture_budget_s:
+                break                      # bounded in wall time: the measured configuration's start always runs
+            tried += 1
             w, status = ik.solve_from(p_goal, R_goal, w0)
             if not np.all(np.isfinite(w)):
                 continue
             sol = ik.judge(p_goal, R_goal, w, status, i)
-            if not sol.reaches:
-                continue
-            hits += 1
-            d = float(np.linalg.norm(sol.q - q))
-            if best is None or d < best[0]:
-                best = (d, sol)
+            if sol.reaches:
+                margin = self.path_margin(w_now, np.r_[sol.base_pose, sol.q])
+                found.append((margin >= -PATH_TOL, margin, float(np.linalg.norm(sol.q - q)), sol))
         dt = time.perf_counter() - t0
-        if best is None:
-            return PostureChoice(None, None, float("nan"), 0, len(starts), -1, dt)
-        d, sol = best
-        return PostureChoice(sol.q.copy(), sol.base_pose.copy(), d, hits, len(starts), sol.seed, dt)
+        if not found:
+            return PostureChoice(None, None, float("nan"), 0, tried, -1, dt, float("nan"), 0)
+        kept = [f for f in found if f[0]]
+        # the closest of those whose straight path keeps the rows; else the least violating path
+        _, margin, d, sol = min(kept, key=lambda f: f[2]) if kept else max(found, key=lambda f: f[1])
+        return PostureChoice(sol.q.copy(), sol.base_pose.copy(), d, len(found), tried, sol.seed, dt, margin, len(kept))
+
+    def path_margin(self, w_from: np.ndarray, w_to: np.ndarray) -> float:
+        """The worst row of the IK's constraints (det(J J^T) / threshold - 1, distances in m beyond
+        their margins) along the straight path from ``w_from`` to ``w_to`` (base and q
+        interpolated, at most PATH_STEP_RAD apart in every joint; the start excluded: the stuck
+        robot rests on a bound)."""
+        ik = self.ik
+        points = max(2, int(np.ceil(np.max(np.abs(np.asarray(w_to)[3:] - np.asarray(w_from)[3:])) / PATH_STEP_RAD)))
+        s = np.linspace(0.0, 1.0, points + 1)[1:, None]
+        W = (1.0 - s) * np.asarray(w_from, float)[None, :] + s * np.asarray(w_to, float)[None, :]
+        return float(np.min(ik.rows(W.T)))
 
     def start(self, p_goal, R_goal, base_pose, q, background: bool) -> concurrent.futures.Future:
         """The search now (``background`` False: the future is done on return) or in the worker thread."""

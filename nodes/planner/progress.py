@@ -88,6 +88,7 @@ class ProgressParams:
     posture_seeds: int = 5              # IK starts of the fixed seeded set, after the measured configuration
     posture_rng_seed: int = 0
     posture_max_iter: int = 150         # IPOPT iterations an IK start
+    posture_budget_s: float = 3.0       # wall time after which the IK starts no further start
     posture_weight: float = 5.0         # w_q of the OCP's posture term during the drive (1 / rad^2)
     posture_pose_scale: float = 1.0     # the pose terms of (13) scaled by this during the drive (1: kept)
     posture_near_rad: float = 0.05      # the drive ends when every joint is this close to q_ik ...
@@ -95,7 +96,7 @@ class ProgressParams:
 
     def __post_init__(self) -> None:
         for name in ("stuck_after_s", "stuck_moving_after_s", "min_improvement_m", "rest_window_s", "rest_position_m",
-                     "rest_rotation_rad", "recovery_s", "posture_weight", "posture_near_rad", "posture_drive_s"):
+                     "rest_rotation_rad", "recovery_s", "posture_weight", "posture_near_rad", "posture_drive_s", "posture_budget_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"planner param 'progress.{name}': expected a number > 0, got {v!r}")
