@@ -54,8 +54,13 @@ def test_a_slow_but_steady_approach_is_never_stuck():
         t = k * TAU_NS * 1e-9
         e_p = 0.183 - 0.0008 * t if t < 30 else 0.159 * math.exp(-(t - 30) / 40)
         stream.append((k, sample(k, e_p, p=[0.0, 0.0, 0.0008 * t])))
-    assert feed(sup, stream) == []
+    events = feed(sup, stream)
+    # never stuck; the tail (40 s time constant) within 20 mm is slow: a recovery is tried, progress goes on
+    assert [e.kind for _, e in events] == ["slow", "recovered"]
+    (k_slow, slow), _ = events
+    assert slow.reseed and slow.reason.startswith("closing too slowly") and slow.position_error_m < 0.02
     assert sup.phase == "progressing"
+    assert feed(supervisor(slow_projection_s=None), stream) == []     # the slow rule off: nothing at all
 
 
 def test_a_plateau_at_rest_is_stuck_after_stuck_after_s():
@@ -174,6 +179,19 @@ def test_at_rest_within_the_papers_thresholds_is_never_stuck():
     # 1.1 mm is outside the paper's: stuck, as before
     sup = supervisor()
     assert [e.kind for _, e in feed(sup, [(k, sample(k, 1.1e-3, 1e-6)) for k in range(periods(20))])] == ["stuck"]
+
+
+def test_a_slow_approach_whose_recovery_fails_is_never_given_up():
+    sup = supervisor()
+    # within 20 mm, halving every 60 s: slow after the 30 s window
+    tail = [(k, sample(k, 0.01 * 0.5 ** (k * TAU_NS * 1e-9 / 60), p=[1e-4 * k, 0, 0])) for k in range(periods(31))]
+    events = feed(sup, tail)
+    assert [e.kind for _, e in events] == ["slow"] and "halving every 60 s" in events[0][1].reason
+    # the recovery: the error stands still for 15 s -> recovery_ended, back to progressing (no gave_up)
+    k0 = tail[-1][0] + 1
+    e_now = tail[-1][1].position_error_m
+    events = feed(sup, [(k, sample(k, e_now, p=[1e-4 * k, 0, 0])) for k in range(k0, k0 + periods(15) + 1)])
+    assert [e.kind for _, e in events] == ["recovery_ended"] and sup.phase == "progressing" and not sup.holding
 
 
 def _drive(q_ik: np.ndarray, q_of_k, k0: int, n: int, e_p_of_k=lambda k: 0.05):

@@ -7,7 +7,11 @@ succeeded and why not, the measured end-effector pose) and gets back what happen
 
 - ``stuck``: no *progress* for ``stuck_after_s`` while every solve (``failing_fraction`` of
   them) fails or while the robot is at rest away from the goal, or for
-  ``stuck_moving_after_s`` while it moves without getting closer. Progress: an error that is
+  ``stuck_moving_after_s`` while it moves without getting closer; ``slow`` (``slow_projection_s``,
+  only while a recovery is left, the same recovery as ``stuck``'s): within ``slow_below_m`` of the
+  goal it closes so slowly that at the rate of the last ``slow_window_s`` its position error would
+  need more than ``slow_projection_s`` to reach the threshold (goal 39 of random_1.yaml: halving
+  every 42 s, 1.25 mm at 180 s). Progress: an error that is
   not yet within its convergence threshold reaches a new best at least ``min_improvement_rel``
   below its best when the window started (relative, so slow exponential approaches count:
   5 % in 15 s allows a time constant of up to about 5 minutes), or, for the position, at
@@ -26,7 +30,8 @@ succeeded and why not, the measured end-effector pose) and gets back what happen
   state repeated, with the half-turn seed where it applies, instead of the warm start that led
   here), and ``recovery_s`` of simulated time is given to it;
 - ``recovered``: during the recovery an error made progress against the bests at the stuck
-  event: back to normal supervision (``max_recoveries`` a goal);
+  event: back to normal supervision (``max_recoveries`` a goal); ``recovery_ended``: a recovery
+  that a slow approach asked for made none: back to normal supervision, never ``gave_up`` for that;
 - ``gave_up``: the recovery made no progress within ``recovery_s`` (or none is left): once a
   goal, with the closest errors reached and why; from then on :meth:`ProgressSupervisor.holds`
   is True for that goal and the planner holds the robot at rest (zero commands each period)
@@ -93,10 +98,14 @@ class ProgressParams:
     posture_pose_scale: float = 1.0     # the pose terms of (13) scaled by this during the drive (1: kept)
     posture_near_rad: float = 0.05      # the drive ends when every joint is this close to q_ik ...
     posture_drive_s: float = 30.0       # ... or after this long
+    slow_window_s: float = 30.0         # "closing too slowly" (a recovery, never gave_up): the position error's
+    slow_projection_s: float | None = 90.0   # rate over this window would need more than this to its threshold,
+    slow_below_m: float = 0.02          # within this of the goal (the last creeping centimetres; None above: off)
 
     def __post_init__(self) -> None:
         for name in ("stuck_after_s", "stuck_moving_after_s", "min_improvement_m", "rest_window_s", "rest_position_m",
-                     "rest_rotation_rad", "recovery_s", "posture_weight", "posture_near_rad", "posture_drive_s", "posture_budget_s"):
+                     "rest_rotation_rad", "recovery_s", "posture_weight", "posture_near_rad", "posture_drive_s", "posture_budget_s",
+                     "slow_window_s", "slow_below_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"planner param 'progress.{name}': expected a number > 0, got {v!r}")
@@ -112,6 +121,11 @@ class ProgressParams:
             if not (isinstance(v, int) and v >= (1 if name == "posture_max_iter" else 0)):
                 raise ConfigError(f"planner param 'progress.{name}': expected an integer >= "
                                   f"{1 if name == 'posture_max_iter' else 0}, got {v!r}")
+        if self.slow_projection_s is not None and not (isinstance(self.slow_projection_s, (int, float))
+                                                       and math.isfinite(self.slow_projection_s)
+                                                       and self.slow_projection_s > 0):
+            raise ConfigError(f"planner param 'progress.slow_projection_s': expected a number > 0 or null, "
+                              f"got {self.slow_projection_s!r}")
         if self.recovery not in ("posture", "reseed"):
             raise ConfigError(f"planner param 'progress.recovery': expected 'posture' or 'reseed', got {self.recovery!r}")
         if not (isinstance(self.posture_pose_scale, (int, float)) and math.isfinite(self.posture_pose_scale)
@@ -141,7 +155,7 @@ class ProgressEvent:
     """What happened; ``reseed``: the planner must start the recovery now (``recovery``: the posture
     search, or a cold re-seed); ``posture_off``: the posture drive is over, the OCP's term off."""
 
-    kind: Literal["stuck", "recovery_posture", "posture_done", "recovered", "gave_up"]
+    kind: Literal["stuck", "slow", "recovery_posture", "posture_done", "recovered", "recovery_ended", "gave_up"]
     stamp_ns: int
     reason: str                   # one line: why stuck / how it recovered / why it gave up
     position_error_m: float       # now
@@ -196,6 +210,9 @@ class ProgressSupervisor:
         self._posture_start_ns: int | None = None
         self._posture_ns = round(params.posture_drive_s * NS_PER_S)
         self._stuck_bests = (math.inf, math.inf)
+        self._slow_recovery = False
+        self._slow_ns = round(params.slow_window_s * NS_PER_S)
+        self._errors: collections.deque[tuple[int, float]] = collections.deque()   # (stamp, e_p) over slow_window_s
         self._poses: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque()
 
     # ------------------------------------------------------------------ queries
@@ -251,6 +268,9 @@ class ProgressSupervisor:
             return []
         self.best_p_m, self.best_E = min(self.best_p_m, e_p), min(self.best_E, e_E)
         self._remember_pose(s)
+        self._errors.append((s.stamp_ns, e_p))
+        while self._errors and self._errors[0][0] < s.stamp_ns - self._slow_ns:
+            self._errors.popleft()
         if self.phase == "posture":
             return self._drive(s)
         if self._window is None:
@@ -271,13 +291,26 @@ class ProgressSupervisor:
         if self.phase == "recovering":
             assert self._recovery_start_ns is not None  # set when the recovery began
             if s.stamp_ns - self._recovery_start_ns >= self._recovery_ns:
+                if self._slow_recovery:   # it was closing, slowly: back to the pose goal, never given up for that
+                    self.phase = "progressing"
+                    self._recovery_start_ns = None
+                    self._window = _Window(s.stamp_ns, self.best_p_m, self.best_E)
+                    self._errors.clear()
+                    return [self._event("recovery_ended", s, f"the recovery ({self._recovery_kind}) made no progress "
+                                                             f"in {self.params.recovery_s:g} s; back to the pose goal "
+                                                             f"(a slow approach is not given up)")]
                 return [self._give_up(s, f"{self.reason}; the recovery ({self._recovery_kind}) made no progress "
                                          f"in {self.params.recovery_s:g} s")]
             return []
         reason = self._stuck_reason(w, s)
+        slow = False
         if reason is None:
-            return []
+            reason = self._slow_reason(s)
+            slow = reason is not None
+            if reason is None or self.recoveries >= self.params.max_recoveries:
+                return []                 # a slow approach is never given up on: only a recovery is tried
         self.reason = reason
+        self._slow_recovery = slow
         if self.recoveries >= self.params.max_recoveries:
             stuck = self._event("stuck", s, reason)
             tried = f"{self.recoveries} recover{'y' if self.recoveries == 1 else 'ies'} already tried"
@@ -288,7 +321,7 @@ class ProgressSupervisor:
         self._recovery_start_ns = s.stamp_ns
         self._stuck_bests = (self.best_p_m, self.best_E)
         self._window = _Window(s.stamp_ns, self.best_p_m, self.best_E)
-        return [self._event("stuck", s, reason, reseed=True)]
+        return [self._event("slow" if slow else "stuck", s, reason, reseed=True)]
 
     # ------------------------------------------------------------------ the posture recovery
     def start_posture(self, q_ik: np.ndarray, found: str) -> ProgressEvent:
@@ -346,6 +379,8 @@ class ProgressSupervisor:
         self._recovery_start_ns = None
         self.posture_q = None
         self._posture_start_ns = None
+        self._slow_recovery = False
+        self._errors.clear()
         self._poses.clear()
 
     def _progress(self, w: _Window, e_p: float, e_E: float) -> bool:
@@ -376,6 +411,26 @@ class ProgressSupervisor:
         if waited_ns >= self._stuck_moving_ns:
             return f"moving without getting closer for {waited_ns * 1e-9:.1f} s, {far}"
         return None
+
+    def _slow_reason(self, s: ProgressSample) -> str | None:
+        """Closing within ``slow_below_m``, but so slowly that at the rate of the last ``slow_window_s``
+        the position error would need more than ``slow_projection_s`` to reach its threshold (None:
+        off, or not slow)."""
+        limit = self.params.slow_projection_s
+        if limit is None or self.phase != "progressing" or not self._errors:
+            return None
+        t0, e0 = self._errors[0]
+        span_s = (s.stamp_ns - t0) * 1e-9
+        e = float(s.position_error_m)
+        thr = max(self.position_threshold_m, 1e-12)
+        if span_s < 0.99 * self.params.slow_window_s or e <= thr or e >= self.params.slow_below_m or e0 <= e:
+            return None
+        rate = math.log(e0 / e) / span_s                     # 1/s, the error's exponential rate
+        need_s = math.log(e / thr) / rate
+        if need_s <= limit:
+            return None
+        return (f"closing too slowly: {e * 1e3:.2f} mm from the goal, halving every {math.log(2) / rate:.0f} s over "
+                f"the last {span_s:.0f} s: about {need_s:.0f} s more to {thr * 1e3:g} mm")
 
     def _remember_pose(self, s: ProgressSample) -> None:
         self._poses.append((s.stamp_ns, np.asarray(s.p_world_ee, float), np.asarray(s.R_world_ee, float)))
