@@ -11,7 +11,7 @@ the body and the floor (``collision_margin_m`` off obstacles when there are any)
 ``collision_avoidance: false``, no contact rows, as the OCP. The starts: the measured
 configuration, then ``posture_seeds`` starts of a fixed seeded set (the same every time: the
 planner only knows the goal pose, and the same stream gives the same choice), no new start after
-``posture_budget_s`` of wall time (under the plant's 5 s lockstep wait for a command; on a machine
+``posture_budget_s`` of wall time (2 s: under the plant's 5 s lockstep wait for a command; on a machine
 that slow the choice may depend on its load, and the event says how many starts ran). Of the poses that
 reach the goal (the NLP's own check: 1e-4 m, E^theta 1e-8, every row kept) it takes the one
 closest to the measured q (Euclidean, rad: the smallest reconfiguration) among those whose
