@@ -11,6 +11,7 @@ the check can fail.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -60,7 +61,9 @@ def _run(recovery: str, background: bool = False):
                              k * core.tau_ns)
             assert isinstance(step, PlannerStep), step
             assert np.max(np.abs(H @ step.u)) <= omega_max * (1 + 1e-9) and np.all(np.abs(step.qdot) <= qdot_max * (1 + 1e-9))
-            waits += step.status_text == POSTURE_WAIT_TEXT
+            if step.status_text == POSTURE_WAIT_TEXT:   # held at rest while the IK runs: at the wall clock's pace
+                waits += 1
+                time.sleep(params.tau_s)
             events += [(k * core.tau_ns * 1e-9, e) for e in step.progress_events]
             if step.converged or core.progress.holding:
                 break

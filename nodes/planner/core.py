@@ -303,6 +303,7 @@ class PlannerCore:
         job = self.posture.start(self.goal.p_world_ee, self.goal.R_world_ee, step.base_pose_measured, step.q_measured,
                                  self.background_recovery)
         self._posture_job = (job, self.goal.version)
+        self.progress.paused = not job.done()     # the recovery's clocks wait for the search (realtime)
 
     def _poll_posture(self) -> list[ProgressEvent]:
         """The posture search's result, once it is there: the drive starts (``recovery_posture``), or,
@@ -311,6 +312,7 @@ class PlannerCore:
             return []
         job, version = self._posture_job
         self._posture_job = None
+        self.progress.paused = False
         if version != self.goal.version or self.progress.phase != "recovering":
             return []                      # a new goal (or convergence) came meanwhile
         try:

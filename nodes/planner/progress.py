@@ -211,6 +211,7 @@ class ProgressSupervisor:
         self._posture_ns = round(params.posture_drive_s * NS_PER_S)
         self._stuck_bests = (math.inf, math.inf)
         self._slow_recovery = False
+        self.paused = False           # set by the planner while the posture search runs in its thread
         self._slow_ns = round(params.slow_window_s * NS_PER_S)
         self._errors: collections.deque[tuple[int, float]] = collections.deque()   # (stamp, e_p) over slow_window_s
         self._poses: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque()
@@ -271,6 +272,8 @@ class ProgressSupervisor:
         self._errors.append((s.stamp_ns, e_p))
         while self._errors and self._errors[0][0] < s.stamp_ns - self._slow_ns:
             self._errors.popleft()
+        if self.paused:                   # the posture search runs (realtime): no clock of the recovery counts
+            return []
         if self.phase == "posture":
             return self._drive(s)
         if self._window is None:
@@ -380,6 +383,7 @@ class ProgressSupervisor:
         self.posture_q = None
         self._posture_start_ns = None
         self._slow_recovery = False
+        self.paused = False
         self._errors.clear()
         self._poses.clear()
 
