@@ -322,7 +322,8 @@ def goal_sets(goal, variant: str) -> list[str]:
     return sets
 
 
-_NOTABLE = ("stuck", "unreachable", "goal_rejected", "gave_up", "converged", "recovery", "recovered")
+_NOTABLE = ("stuck", "slow", "unreachable", "goal_rejected", "gave_up", "converged", "recovery", "recovery_posture",
+            "posture_done", "recovered", "recovery_ended")
 
 
 def judge_log(g, mcap: Path, variant: str, *, stop: str = "", exit_code: int | None = None,

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -170,7 +171,7 @@ class PlannerCore:
                 and getattr(getattr(controller, "ocp", None), "posture", False):
             self.posture = PostureFinder(params.variant, params.nmpc, params.progress, params.obstacle_set)
         self.background_recovery = bool(background_recovery)
-        self._posture_job = None          # (future, goal version) of the IK search under way
+        self._posture_job: tuple[Future, int] | None = None   # (future, goal version) of the IK search under way
         self._posture_on = False          # the controller's posture term is set
         # counts for diagnostics (what happened comes back in the steps themselves)
         self.steps = self.deadline_misses = self.held_steps = self.reseeds = self.posture_recoveries = 0
@@ -290,7 +291,7 @@ class PlannerCore:
             self._start_recovery(step)
         events += self._poll_posture()
         if self._posture_on and self.progress.phase != "posture":   # drive over, converged, gave up or a new goal
-            self.controller.set_posture(None)  # type: ignore[attr-defined]  # self.posture: it has one
+            getattr(self.controller, "set_posture")(None)   # self.posture is built only for a controller with it
             self._posture_on = False
         return dataclasses.replace(step, position_error_m=e_pos, orientation_error=e_rot, converged=self.converged,
                                    newly_converged=newly, assessed=True, progress_events=tuple(events))
@@ -324,7 +325,7 @@ class PlannerCore:
             self.reseed()
             return [self.progress.no_posture(choice.describe())]
         p = self.params.progress
-        self.controller.set_posture(choice.q_rad, p.posture_weight, p.posture_pose_scale)  # type: ignore[attr-defined]
+        getattr(self.controller, "set_posture")(choice.q_rad, p.posture_weight, p.posture_pose_scale)
         self._posture_on = True
         self.posture_recoveries += 1
         return [self.progress.start_posture(choice.q_rad, f"{choice.describe()}; w_q={p.posture_weight:g}, "
