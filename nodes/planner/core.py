@@ -170,6 +170,7 @@ class PlannerCore:
         if params.progress.recovery == "posture" and callable(getattr(controller, "set_posture", None)) \
                 and getattr(getattr(controller, "ocp", None), "posture", False):
             self.posture = PostureFinder(params.variant, params.nmpc, params.progress, params.obstacle_set)
+            self.posture.ik        # noqa: B018 - its NLP built now, at start-up, not in the stuck period
         self.background_recovery = bool(background_recovery)
         self._posture_job: tuple[Future, int] | None = None   # (future, goal version) of the IK search under way
         self._posture_on = False          # the controller's posture term is set

@@ -10,9 +10,12 @@ constraints: its joint limits (backed off by ``joint_limit_margin_rad``), its si
 the body and the floor (``collision_margin_m`` off obstacles when there are any) or, with
 ``collision_avoidance: false``, no contact rows, as the OCP. The starts: the measured
 configuration, then ``posture_seeds`` starts of a fixed seeded set (the same every time: the
-planner only knows the goal pose, and the same stream gives the same choice), no new start after
-``posture_budget_s`` of wall time (2 s: under the plant's 5 s lockstep wait for a command; on a machine
-that slow the choice may depend on its load, and the event says how many starts ran). Of the poses that
+planner only knows the goal pose, and the same stream gives the same choice); in realtime no new
+start after ``posture_budget_s`` of wall time (the robot is held at rest meanwhile; the event says
+how many starts ran). In lockstep every start runs, so that the choice does not depend on the
+machine's load (a wall-time budget cut goal 26's search to its first start on the loaded machine);
+its time is bounded by the starts and ``posture_max_iter`` (1 to 3 s here, under load; beyond the
+plant's 5 s lockstep wait the plant steps on with the robot at rest). Of the poses that
 reach the goal (the NLP's own check: 1e-4 m, E^theta 1e-8, every row kept) it takes the one
 closest to the measured q (Euclidean, rad: the smallest reconfiguration) among those whose
 straight joint path from the measured configuration keeps the IK's rows (det(J J^T) and the body
@@ -105,10 +108,11 @@ class PostureFinder:
                                      max_iter=self.params.posture_max_iter)
         return self._ik
 
-    def find(self, p_goal, R_goal, base_pose, q) -> PostureChoice:
-        """The search (module doc); never raises on a failed solve (it is a miss)."""
+    def find(self, p_goal, R_goal, base_pose, q, budget_s: float | None = None) -> PostureChoice:
+        """The search (module doc); never raises on a failed solve (it is a miss). ``budget_s``: no new
+        start after this much wall time (None: every start, as in lockstep)."""
+        ik = self.ik                       # built before the clock starts (PlannerCore builds it at start-up)
         t0 = time.perf_counter()
-        ik = self.ik
         q = np.asarray(q, float)
         rng = np.random.default_rng(self.params.posture_rng_seed)
         starts = [np.r_[np.asarray(base_pose, float), q]] + [ik.seed(p_goal, rng) for _ in range(self.params.posture_seeds)]
@@ -116,7 +120,7 @@ class PostureFinder:
         found: list[tuple[bool, float, float, IkSolution]] = []   # (path kept, path margin, distance, solution)
         tried = 0
         for i, w0 in enumerate(starts):
-            if i > 0 and time.perf_counter() - t0 > self.params.posture_budget_s:
+            if i > 0 and budget_s is not None and time.perf_counter() - t0 > budget_s:
                 break                      # bounded in wall time: the measured configuration's start always runs
             tried += 1
             w, status = ik.solve_from(p_goal, R_goal, w0)
@@ -151,13 +155,13 @@ class PostureFinder:
         if not background:
             fut: concurrent.futures.Future = concurrent.futures.Future()
             try:
-                fut.set_result(self.find(*args))
+                fut.set_result(self.find(*args, budget_s=None))
             except Exception as exc:  # noqa: BLE001 - the planner reports it and gives up on the recovery
                 fut.set_exception(exc)
             return fut
         if self._pool is None:
             self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="posture_ik")
-        return self._pool.submit(self.find, *args)
+        return self._pool.submit(self.find, *args, budget_s=self.params.posture_budget_s)
 
     def close(self) -> None:
         if self._pool is not None:

@@ -93,7 +93,7 @@ class ProgressParams:
     posture_seeds: int = 5              # IK starts of the fixed seeded set, after the measured configuration
     posture_rng_seed: int = 0
     posture_max_iter: int = 150         # IPOPT iterations an IK start
-    posture_budget_s: float = 2.0       # wall time after which the IK tries no further start
+    posture_budget_s: float = 2.0       # realtime: wall time after which the IK tries no further start
     posture_weight: float = 5.0         # w_q of the OCP's posture term during the drive (1 / rad^2)
     posture_pose_scale: float = 1.0     # the pose terms of (13) scaled by this during the drive (1: kept)
     posture_near_rad: float = 0.05      # the drive ends when every joint is this close to q_ik ...
