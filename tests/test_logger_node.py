@@ -117,6 +117,25 @@ def test_sigterm_finishes_the_file(start_node, test_session, tmp_path):
     assert recover(path, tmp_path / "again.mcap").complete
 
 
+def test_a_message_in_flight_at_the_signal_is_still_recorded(start_node, test_session, tmp_path):
+    """The launcher stops the graph on a ``stop_on_event`` event that it and the logger receive at the
+    same time: the event that ended the run (``gave_up``) must still reach the run's log (it missed
+    scenario 1's, whose table then read ``stuck``, not ``unreachable``)."""
+    path = tmp_path / "linger.mcap"
+    test_session.subscribe("diagnostics")
+    logger = start_node("logger", params={"out": str(path)})
+    test_session.publish("events", codec.new("std_msgs/msg/String", data="before"))
+    wait_recorded(test_session, 1)
+    logger.popen.send_signal(signal.SIGINT)
+    time.sleep(0.1)  # in flight: published after the signal, well within the logger's 0.3 s
+    test_session.publish("events", codec.new("std_msgs/msg/String", data="gave_up t=1.0s"))
+    assert logger.stop() == 0
+    with open(path, "rb") as f:
+        got = [codec.decode(m.data, "std_msgs/msg/String").data
+               for _, _, m in make_reader(f).iter_messages(topics=["/events"])]
+    assert "before" in got and "gave_up t=1.0s" in got
+
+
 def test_sigkill_loses_at_most_the_open_chunk_and_recover_repairs(start_node, test_session, tmp_path):
     path = tmp_path / "killed.mcap"
     test_session.subscribe("diagnostics")

@@ -16,7 +16,7 @@ recorder's ``tick`` runs every pass (chunk age, periodic loss counts).
 
 Diagnostics ``<instance>: recording``: file, messages, MB, loss per publisher stream (WARN
 while samples are being lost). Events: ``recording <path>`` at start, ``recorded <path>
-messages=N lost=L`` at the end. SIGINT/SIGTERM: the queue is drained and the file finished
+messages=N lost=L`` at the end. SIGINT/SIGTERM: what arrives in the next 0.3 s and the queue are written and the file finished
 (summary and index); after a SIGKILL, ``mmpc recover FILE``.
 """
 from __future__ import annotations
@@ -41,6 +41,10 @@ __all__ = ["LoggerNode", "run_path"]
 _URDF_KEY_NAME = "robot_description"
 _PUT = zenoh.SampleKind.PUT
 _FINAL_DRAIN_S = 5.0  # at most this long to write what is still queued at SIGINT/SIGTERM
+# ... after listening this long for what is still in flight: the launcher stops the graph on a
+# ``stop_on_event`` event that it and the logger receive at the same time, so without it the
+# event that ended the run (``gave_up``) could miss the run's own log
+_FINAL_LINGER_S = 0.3
 
 
 def run_path(out: str, now: datetime | None = None) -> Path:
@@ -236,7 +240,12 @@ class LoggerNode(Node):
         self.report("recording", level, f"{rec.messages} messages, {lost} lost, {stray} stray", values)
 
     def on_stop(self) -> None:
-        # what was received before the signal goes into the file (bounded: publishers may go on)
+        # what is in flight at the signal, then what was received before it, goes into the file
+        # (bounded: publishers may go on)
+        t_linger = time.monotonic() + _FINAL_LINGER_S
+        while time.monotonic() < t_linger:
+            if self._drain(None, until_s=t_linger) == 0:
+                time.sleep(0.005)
         self._drain(None, until_s=time.monotonic() + _FINAL_DRAIN_S)
         self._drain_latched()
         rec = self.recorder
