@@ -27,6 +27,8 @@ SUITES: dict[str, tuple[str, str]] = {
     "planner": ("mmpc.tools.bench_planner", "planner: state-to-command latency over zenoh"),
     "logger": ("mmpc.tools.bench_logger", "logger: lossless throughput, replay throughput"),
     "goals": ("mmpc.tools.bench_goals", "a goal set (FILE.yaml) through the whole stack: rate converged, failures"),
+    "collision-cost": ("mmpc.tools.bench_collision_cost",
+                       "the collision rows' cost split from their terminal weight's (issue 13), one loop"),
     "track": ("mmpc.tools.bench_track", "trajectory tracking through the stack: preview against the moving point"),
 }
 #: the suite `mmpc bench` runs without a suite flag
@@ -53,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     for flag, (module, help_text) in SUITES.items():
-        rest = getattr(args, flag, None)
+        rest = getattr(args, flag.replace("-", "_"), None)
         if rest is None:
             continue
         mod = _import(module)

@@ -1,7 +1,7 @@
 """What the collision rows cost the RTI, and what their terminal weight does (issue 13's benchmark, split).
 
-    python -m mmpc.tools.bench_collision_cost                      # Table 1, paper variant, one run
-    python -m mmpc.tools.bench_collision_cost --json > cost.json
+    mmpc bench --collision-cost                      # Table 1, paper variant, one run
+    mmpc bench --collision-cost --json > cost.json
 
 `mmpc bench --collisions` compares the RTI with the collision rows against the RTI without them;
 but with the rows the terminal position weight is ``S_p_collision`` (50), without them the paper's
@@ -25,7 +25,7 @@ from mmpc.tools.bench_ocp import VARIANTS, _build, _load, _stats_ms
 if TYPE_CHECKING:
     from mmpc.nmpc.closed_loop import ClosedLoopResult
 
-__all__ = ["SETUPS", "run_setups"]
+__all__ = ["SETUPS", "add_arguments", "run", "run_setups"]
 
 #: name -> NmpcConfig changes (the first two are `mmpc bench --collisions`' "rti" and "rti-nocol")
 SETUPS = {"rti": {}, "rti-nocol": VARIANTS["rti-nocol"], "rti-nocol-sp50": {**VARIANTS["rti-nocol"], "S_p": 50.0}}
@@ -58,13 +58,22 @@ def run_setups(robot, t_max_s: float = 180.0, hold_s: float = 5.0, progress=None
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    from mmpc.model.robot import RobotModel
-
-    p = argparse.ArgumentParser(prog="python -m mmpc.tools.bench_collision_cost", description=__doc__.split("\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """`mmpc bench --collision-cost` options."""
     p.add_argument("--variant", default="paper")
     p.add_argument("--json", action="store_true", help="the figures as JSON on stdout")
-    args = p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="mmpc bench --collision-cost", description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+def run(args: argparse.Namespace) -> int:
+    """The three set-ups in one loop; the table (or JSON) on stdout."""
+    from mmpc.model.robot import RobotModel
+
     load0 = _load()
     res = run_setups(RobotModel.load(args.variant), progress=lambda m: print(m, file=sys.stderr, flush=True))
     report = {"load_start": load0, "load_end": _load(), "results": res}
