@@ -161,6 +161,14 @@ class Nmpc:
         K = M * max(1, math.ceil(reach_rad / config.singularity_check_step_rad / M))
         self._path_s = np.arange(K + 1) / K                      # 0 (the measured q), ..., 1 (the next instant)
         self._sing, self._sing_path = ocp.sx.singularity, ocp.sx.singularity.map(K + 1)
+        # the stop check's points (_stop_keeps_manipulability): 0 < t <= singularity_check_brake_s after
+        # the next instant, as dense; c at the plant's eps, in the units of the (15e) function
+        J = max(1, math.ceil(config.singularity_check_brake_s * float(np.max(ocp.qdot_max_rad_s))
+                             / config.singularity_check_step_rad))
+        self._stop_t_s = config.singularity_check_brake_s * np.arange(1, J + 1) / J
+        self._sing_stop = ocp.sx.singularity.map(J)
+        eps = config.eps_manipulability
+        self._c_eps = float(np.log(eps)) if config.singularity_form == "log_det" else eps
         if config.codegen:   # the checks' functions in C (numeric calls only: 5-10x the SX virtual machine)
             self._compile_checks(K)
         #: CPU s of the last solve's parts (broad phase, the backend's PROFILE_KEYS, the next-instant
@@ -175,9 +183,10 @@ class Nmpc:
         from mmpc.nmpc.codegen import compile_functions
 
         col = self.ocp.collision
-        fns = [self._sing, self._sing_path] + ([col.self_map] if col is not None else [])
+        fns = [self._sing, self._sing_path, self._sing_stop] + ([col.self_map] if col is not None else [])
         ext, _ = compile_functions("mmpc_checks", fns, self.config.codegen_opt_level, jacobians=False)
         self._sing, self._sing_path = ext[self._sing.name()], ext[self._sing_path.name()]
+        self._sing_stop = ext[self._sing_stop.name()]
         if col is not None:
             col.self_map = ext[col.self_map.name()]
 
@@ -427,17 +436,11 @@ class Nmpc:
         cfg, ocp = self.config, self.ocp
         if cfg.singularity_check_brake_s <= 0.0:
             return True
-        if getattr(self, "_stop_points", None) is None:     # built on first use: (t_s, c(q) over them, c at eps)
-            J = max(1, math.ceil(cfg.singularity_check_brake_s * float(np.max(ocp.qdot_max_rad_s))
-                                 / cfg.singularity_check_step_rad))
-            eps = cfg.eps_manipulability      # the plant's threshold, in the units of the (15e) function
-            self._stop_points = (cfg.singularity_check_brake_s * np.arange(1, J + 1) / J, ocp.sx.singularity.map(J),
-                                 float(np.log(eps)) if cfg.singularity_form == "log_det" else eps)
-        t_s, sing_stop, c_eps = self._stop_points
         q0, qdot = x_hat[XI.q], u_cmd[UI.qdot]
         q1 = q0 + cfg.tau_s * qdot
-        c = np.nan_to_num(np.asarray(sing_stop(q1[:, None] + qdot[:, None] * t_s[None, :]), float), nan=-np.inf)
-        floor = min(c_eps, float(ocp.sx.singularity(q0)))
+        c = np.nan_to_num(np.asarray(self._sing_stop(q1[:, None] + qdot[:, None] * self._stop_t_s[None, :]), float),
+                          nan=-np.inf)
+        floor = min(self._c_eps, float(self._sing(q0)))
         return float(np.min(c)) >= floor - 1e-6 * abs(ocp.c_min)
 
     def _step_keeps_manipulability(self, x_hat: np.ndarray, u_cmd: np.ndarray) -> bool:
